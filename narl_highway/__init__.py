@@ -1,0 +1,1 @@
+"""narl_highway."""
