@@ -1,0 +1,180 @@
+"""Demand tables (routes with rates) and seeded departure lists.
+
+A scenario's demand is a table of routes (edge lists) with rates in vehicles per second.
+:func:`generate_departures` turns it, for a duration, an RV rate, a demand scale and a
+seed, into one realized list of departures that feeds both backends (SUMO gets it as a
+route file through :meth:`Departures.write_sumo_routes`).
+"""
+from __future__ import annotations
+
+import csv
+import math
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+import numpy as np
+
+from .semantics import HUMAN, ROBOT, VehicleType
+
+
+@dataclass(frozen=True)
+class DemandTable:
+    """Routes with Poisson rates. ``routes[i]`` is a tuple of edge ids, ``rates[i]`` veh/s."""
+
+    route_ids: tuple[str, ...]
+    routes: tuple[tuple[str, ...], ...]
+    rates: np.ndarray
+
+    def __post_init__(self) -> None:
+        rates = np.asarray(self.rates, dtype=np.float64)
+        object.__setattr__(self, "rates", rates)
+        if not (len(self.route_ids) == len(self.routes) == len(rates)):
+            raise ValueError("demand table: route_ids, routes and rates differ in length")
+        if len(set(self.route_ids)) != len(self.route_ids):
+            raise ValueError("demand table: duplicate route ids")
+        for rid, edges, rate in zip(self.route_ids, self.routes, rates):
+            if len(edges) == 0:
+                raise ValueError(f"demand table: route {rid!r} has no edges")
+            if not math.isfinite(rate) or rate < 0:
+                raise ValueError(f"demand table: route {rid!r} has invalid rate {rate!r} (must be finite and >= 0)")
+
+    @property
+    def total_rate(self) -> float:
+        """Vehicles per second over all routes."""
+        return float(self.rates.sum())
+
+    # -- CSV: route_id,rate_veh_per_s,edges (space separated) -----------------------------
+    @classmethod
+    def read_csv(cls, path: str | os.PathLike) -> "DemandTable":
+        path = Path(path)
+        ids, routes, rates = [], [], []
+        try:
+            with open(path, newline="") as fh:
+                reader = csv.DictReader(fh)
+                missing = {"route_id", "rate_veh_per_s", "edges"} - set(reader.fieldnames or ())
+                if missing:
+                    raise ValueError(f"{path}: demand CSV lacks columns {sorted(missing)}")
+                for lineno, row in enumerate(reader, start=2):
+                    try:
+                        rate = float(row["rate_veh_per_s"])
+                    except (TypeError, ValueError):
+                        raise ValueError(f"{path}:{lineno}: rate {row['rate_veh_per_s']!r} is not a number") from None
+                    if not math.isfinite(rate) or rate < 0:
+                        raise ValueError(f"{path}:{lineno}: route {row['route_id']!r} has negative or invalid rate {rate!r}")
+                    ids.append(row["route_id"])
+                    routes.append(tuple((row["edges"] or "").split()))
+                    rates.append(rate)
+        except FileNotFoundError:
+            raise FileNotFoundError(f"demand file not found: {path}") from None
+        try:
+            return cls(tuple(ids), tuple(routes), np.array(rates))
+        except ValueError as exc:
+            raise ValueError(f"{path}: {exc}") from None
+
+    def write_csv(self, path: str | os.PathLike) -> None:
+        rows = [("route_id", "rate_veh_per_s", "edges")]
+        rows += [(rid, repr(float(r)), " ".join(e)) for rid, e, r in zip(self.route_ids, self.routes, self.rates)]
+        _atomic_write_text(path, "".join(",".join(_csv_field(f) for f in row) + "\n" for row in rows))
+
+
+@dataclass(frozen=True)
+class Departures:
+    """One realized demand: departure times (s, sorted), route indices, and the RV flag."""
+
+    time: np.ndarray  # float64 [n], non-decreasing
+    route: np.ndarray  # int32 [n], index into ``routes``
+    is_rv: np.ndarray  # bool [n]
+    routes: tuple[tuple[str, ...], ...]
+    route_ids: tuple[str, ...]
+    duration: float  # s
+
+    def __len__(self) -> int:
+        return int(self.time.shape[0])
+
+    @property
+    def rv_count(self) -> int:
+        return int(self.is_rv.sum())
+
+    def vehicle_ids(self) -> list[str]:
+        """Stable ids shared by both backends: ``hv_12`` / ``rv_13`` (index = departure order)."""
+        return [("rv_" if rv else "hv_") + str(i) for i, rv in enumerate(self.is_rv.tolist())]
+
+    def write_sumo_routes(
+        self, path: str | os.PathLike, hv_type: VehicleType = HUMAN, rv_type: VehicleType = ROBOT,
+        depart_speed: str = "0", depart_lane: str = "best",
+    ) -> Path:
+        """Write a SUMO route file (vTypes, routes, vehicles sorted by depart), atomically."""
+        lines = ['<?xml version="1.0" encoding="UTF-8"?>', "<routes>"]
+        for vt in (hv_type, rv_type):
+            attrs = " ".join(f"{k}={quoteattr(v)}" for k, v in vt.sumo_attributes().items())
+            lines.append(f"    <vType {attrs}/>")
+        used = np.unique(self.route)
+        for r in used.tolist():
+            lines.append(f'    <route id={quoteattr("r_" + self.route_ids[r])} edges={quoteattr(" ".join(self.routes[r]))}/>')
+        for vid, t, r, rv in zip(self.vehicle_ids(), self.time.tolist(), self.route.tolist(), self.is_rv.tolist()):
+            vt = rv_type.id if rv else hv_type.id
+            lines.append(
+                f'    <vehicle id="{vid}" type="{vt}" route={quoteattr("r_" + self.route_ids[r])} depart="{t:.2f}" '
+                f'departLane="{depart_lane}" departSpeed="{depart_speed}"/>'
+            )
+        lines.append("</routes>\n")
+        _atomic_write_text(path, "\n".join(lines))
+        return Path(path)
+
+
+def generate_departures(
+    demand: DemandTable, duration: float = 1500.0, seed: int = 0, rv_rate: float = 0.0,
+    demand_scale: float = 1.0, time_resolution: float = 0.01,
+) -> Departures:
+    """Poisson departures per route over ``[0, duration)``; each vehicle is an RV with
+    probability ``rv_rate``. Deterministic for a given seed (one ``numpy`` Generator).
+
+    Times are rounded to ``time_resolution`` seconds so the SUMO route file (2 decimals)
+    carries exactly the same list.
+    """
+    _check_number("duration", duration, low=0.0, low_open=True)
+    _check_number("rv_rate", rv_rate, low=0.0, high=1.0)
+    _check_number("demand_scale", demand_scale, low=0.0)
+    rng = np.random.default_rng(seed)
+    rates = demand.rates * demand_scale
+    counts = rng.poisson(rates * duration)
+    route = np.repeat(np.arange(len(rates), dtype=np.int32), counts)
+    time = rng.uniform(0.0, duration, size=route.shape[0])
+    time = np.minimum(np.round(time / time_resolution) * time_resolution, duration - time_resolution)
+    order = np.lexsort((route, time))  # sorted by time, ties by route: stable and seed-determined
+    is_rv = rng.random(route.shape[0]) < rv_rate
+    return Departures(time[order], route[order], is_rv, demand.routes, demand.route_ids, float(duration))
+
+
+def _check_number(name: str, value: float, low: float | None = None, high: float | None = None, low_open: bool = False) -> None:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}") from None
+    if not math.isfinite(v):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    if low is not None and (v < low or (low_open and v == low)):
+        raise ValueError(f"{name} must be {'>' if low_open else '>='} {low:g}, got {value!r}")
+    if high is not None and v > high:
+        raise ValueError(f"{name} must be <= {high:g}, got {value!r}")
+
+
+def _csv_field(value: str) -> str:
+    return '"' + value.replace('"', '""') + '"' if any(c in value for c in ',"\n') else value
+
+
+def _atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    """Write to a temporary file beside ``path`` and rename it into place."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        os.unlink(tmp)
+        raise
