@@ -10,13 +10,13 @@ from __future__ import annotations
 import csv
 import math
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
+from .fileio import atomic_write_text
 from .semantics import HUMAN, ROBOT, VehicleType
 
 
@@ -77,7 +77,7 @@ class DemandTable:
     def write_csv(self, path: str | os.PathLike) -> None:
         rows = [("route_id", "rate_veh_per_s", "edges")]
         rows += [(rid, repr(float(r)), " ".join(e)) for rid, e, r in zip(self.route_ids, self.routes, self.rates)]
-        _atomic_write_text(path, "".join(",".join(_csv_field(f) for f in row) + "\n" for row in rows))
+        atomic_write_text(path, "".join(",".join(_csv_field(f) for f in row) + "\n" for row in rows))
 
 
 @dataclass(frozen=True)
@@ -121,7 +121,7 @@ class Departures:
                 f'departLane="{depart_lane}" departSpeed="{depart_speed}"/>'
             )
         lines.append("</routes>\n")
-        _atomic_write_text(path, "\n".join(lines))
+        atomic_write_text(path, "\n".join(lines))
         return Path(path)
 
 
@@ -164,17 +164,3 @@ def _check_number(name: str, value: float, low: float | None = None, high: float
 
 def _csv_field(value: str) -> str:
     return '"' + value.replace('"', '""') + '"' if any(c in value for c in ',"\n') else value
-
-
-def _atomic_write_text(path: str | os.PathLike, text: str) -> None:
-    """Write to a temporary file beside ``path`` and rename it into place."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
