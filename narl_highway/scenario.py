@@ -1,0 +1,117 @@
+"""Scenarios: a network (signalized and unsignalized variants from one source), a demand
+table, the controlled intersections, and metadata. Found by name or by folder path.
+
+On-disk format: a folder with ``scenario.json`` naming ``signalized_net``,
+``unsignalized_net``, ``demand`` (CSV) and ``controlled`` (junction ids), plus
+provenance, licence and defaults. Built-in: ``colorado_springs`` and ``grid-RxC``.
+"""
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+
+from .demand import DemandTable
+from .network.intersections import Intersections, build_intersections
+from .network.lanegraph import LaneGraph, load_lane_graph
+from .network.routes import CompiledRoutes, compile_routes
+
+VARIANTS = ("signalized", "unsignalized")
+_GRID = re.compile(r"^grid-(\d+)x(\d+)$")
+
+
+class ScenarioError(ValueError):
+    """An unknown scenario name or a malformed scenario folder."""
+
+
+@dataclass(eq=False)
+class Scenario:
+    name: str
+    folder: Path
+    description: str
+    nets: dict[str, Path]
+    demand: DemandTable
+    controlled: tuple[str, ...]
+    metadata: dict = field(default_factory=dict)
+    defaults: dict = field(default_factory=dict)
+
+    def net_path(self, variant: str = "signalized") -> Path:
+        if variant not in VARIANTS:
+            raise ScenarioError(f"unknown network variant {variant!r}; expected one of {VARIANTS}")
+        return self.nets[variant]
+
+    def lane_graph(self, variant: str = "signalized") -> LaneGraph:
+        return self._graphs(variant)[0]
+
+    def intersections(self, variant: str = "signalized") -> Intersections:
+        return self._graphs(variant)[1]
+
+    def routes(self, variant: str = "signalized") -> CompiledRoutes:
+        return self._graphs(variant)[2]
+
+    def _graphs(self, variant: str):
+        cache = self.__dict__.setdefault("_compiled", {})
+        if variant not in cache:
+            graph = load_lane_graph(self.net_path(variant))
+            ids = self.controlled
+            mapping = self.metadata.get("unsignalized_junction_ids") if variant == "unsignalized" else None
+            if mapping:
+                ids = tuple(mapping.get(c, c) for c in ids)
+            inter = build_intersections(graph, ids)
+            routes = compile_routes(graph, inter, self.demand.routes, self.demand.route_ids)
+            cache[variant] = (graph, inter, routes)
+        return cache[variant]
+
+    def validate(self) -> None:
+        """Compile both variants: every route connected, every controlled id present."""
+        for v in VARIANTS:
+            self._graphs(v)
+
+
+def builtin_dir() -> Path:
+    from . import scenarios as _pkg  # the scenarios/ folder, installed as narl_highway.scenarios
+
+    return Path(_pkg.__file__).parent
+
+
+def known_scenarios() -> list[str]:
+    names = sorted(p.parent.name for p in builtin_dir().glob("*/scenario.json"))
+    return names + ["grid-RxC (e.g. grid-3x3)"]
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Load a scenario by built-in name (``colorado_springs``, ``grid-3x3``) or folder path."""
+    text = str(name_or_path)
+    m = _GRID.match(text)
+    if m:
+        from .scenarios.grid import ensure_grid
+
+        folder = ensure_grid(int(m.group(1)), int(m.group(2)))
+    elif (builtin_dir() / text / "scenario.json").exists():
+        folder = builtin_dir() / text
+    elif Path(text).is_dir() or Path(text).name == "scenario.json":
+        folder = Path(text) if Path(text).is_dir() else Path(text).parent
+    else:
+        raise ScenarioError(f"unknown scenario {text!r}; known: {', '.join(known_scenarios())}, or a folder path")
+    return read_scenario_folder(folder)
+
+
+def read_scenario_folder(folder: Path) -> Scenario:
+    meta_path = folder / "scenario.json"
+    if not meta_path.exists():
+        raise ScenarioError(f"{folder}: no scenario.json")
+    try:
+        meta = json.loads(meta_path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ScenarioError(f"{meta_path}: invalid JSON ({exc})") from None
+    for key in ("signalized_net", "unsignalized_net", "demand", "controlled"):
+        if key not in meta:
+            raise ScenarioError(f"{meta_path}: missing key {key!r}")
+    nets = {"signalized": folder / meta["signalized_net"], "unsignalized": folder / meta["unsignalized_net"]}
+    return Scenario(
+        name=meta.get("name", folder.name), folder=folder, description=meta.get("description", ""),
+        nets=nets, demand=DemandTable.read_csv(folder / meta["demand"]), controlled=tuple(meta["controlled"]),
+        metadata=meta, defaults=meta.get("defaults", {}),
+    )
