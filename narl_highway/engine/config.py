@@ -1,0 +1,48 @@
+"""Engine configuration: tunable run parameters, validated."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from ..semantics import DEFAULT_CONTROL_ZONE_LENGTH, HUMAN, JUNCTION_MODES, ROBOT, WAITING_SPEED_THRESHOLD, VehicleType
+
+
+@dataclass(frozen=True)
+class EngineConfig:
+    step_length: float = 1.0  # s
+    junction_mode: str = "signal"  # signal | priority | rv, for the controlled intersections
+    control_zone_length: float = DEFAULT_CONTROL_ZONE_LENGTH  # m before each controlled stop line
+    waiting_speed: float = WAITING_SPEED_THRESHOLD  # m/s
+    gap_acceptance: float = 2.5  # s: a yielding vehicle enters only if priority foes arrive later than this after it
+    approach_horizon: float = 100.0  # m: vehicles farther from a link are not counted as approaching it
+    depart_speed: float = 0.0  # m/s at insertion (SUMO's default departSpeed=0)
+    stop_line_margin: float = 0.3  # m: vehicles halt this far before a stop line
+    keep_clear: bool = True  # do not enter a junction whose exit lane has no room
+    measure_start: float = 500.0  # s: start of the measurement window (the paper's last 1,000 s of 1,500 s)
+    measure_end: float | None = None  # s: end of the window (default: the run's duration)
+    max_lookahead_lanes: int = 8  # lanes searched ahead for a leader across lane ends
+    hv: VehicleType = field(default_factory=lambda: HUMAN)
+    rv: VehicleType = field(default_factory=lambda: ROBOT)
+
+    def validate(self) -> None:
+        def positive(name, value, upper=math.inf):
+            if not isinstance(value, (int, float)) or not math.isfinite(value) or not (0 < value <= upper):
+                raise ValueError(f"engine config: {name} must be a finite number in (0, {upper:g}], got {value!r}")
+
+        positive("step_length", self.step_length, 5.0)
+        positive("control_zone_length", self.control_zone_length, 500.0)
+        positive("waiting_speed", self.waiting_speed, 5.0)
+        positive("gap_acceptance", self.gap_acceptance, 30.0)
+        positive("approach_horizon", self.approach_horizon, 1000.0)
+        if self.junction_mode not in JUNCTION_MODES:
+            raise ValueError(f"engine config: junction_mode must be one of {JUNCTION_MODES}, got {self.junction_mode!r}")
+        if not (math.isfinite(self.depart_speed) and self.depart_speed >= 0):
+            raise ValueError(f"engine config: depart_speed must be >= 0, got {self.depart_speed!r}")
+        if not (math.isfinite(self.measure_start) and self.measure_start >= 0):
+            raise ValueError(f"engine config: measure_start must be >= 0, got {self.measure_start!r}")
+        self.hv.validate()
+        self.rv.validate()
+
+    @property
+    def net_variant(self) -> str:
+        return "signalized" if self.junction_mode == "signal" else "unsignalized"

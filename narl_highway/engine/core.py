@@ -1,0 +1,561 @@
+"""The vectorized mixed-traffic engine.
+
+State lives in preallocated arrays indexed by *slot* = departure index (so a vehicle's
+id is stable from departure to arrival). A step is a fixed sequence of whole-array
+operations: insertion, a sort by (lane, position) that yields every leader, a bounded
+look-ahead across lane ends for the lane-front vehicles, junction decisions for those
+same vehicles, IDM, movement with lane transitions, and metric accumulation. There is
+no Python loop over vehicles and no all-pairs comparison.
+
+Simplifications against SUMO (documented in the README): no lane changing on an edge: a
+vehicle picks, when it enters an edge, the lane with the most free space among those
+that connect to its next edge; vehicles decide to enter a junction at the stop line
+(left turns do not wait inside the junction); priority yielding considers the front
+vehicle of each lane feeding a foe link within ``approach_horizon``.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..demand import Departures
+from ..network.intersections import Intersections
+from ..network.lanegraph import SIG_GREEN_MAJOR, SIG_GREEN_MINOR, SIG_OFF, SIG_RED, SIG_STOP, SIG_YELLOW, LaneGraph
+from ..network.routes import CompiledRoutes
+from ..semantics import GO, STOP
+from .config import EngineConfig
+from .idm import csr_expand, idm_acceleration
+from .metrics import MetricsRecorder
+
+PENDING, ACTIVE, ARRIVED = 0, 1, 2
+NO_COMMAND = -1
+_INF = np.inf
+
+
+class EngineError(RuntimeError):
+    """Misuse of the engine: bad commands, stepping a finished run."""
+
+
+class Engine:
+    def __init__(self, graph: LaneGraph, inter: Intersections, routes: CompiledRoutes, departures: Departures,
+                 config: EngineConfig | None = None, duration: float | None = None):
+        self.config = config or EngineConfig()
+        self.config.validate()
+        self.graph, self.inter, self.routes = graph, inter, routes
+        if self.config.junction_mode == "rv" and inter.n == 0:
+            raise ValueError("junction_mode 'rv' needs a scenario with controlled intersections")
+        n = len(departures)
+        if n and (departures.route.min() < 0 or departures.route.max() >= routes.n_routes):
+            raise ValueError(f"departures refer to route {int(departures.route.max())}, but the scenario has {routes.n_routes}")
+        self.departures = departures
+        self.duration = float(duration if duration is not None else departures.duration)
+        if not np.isfinite(self.duration) or self.duration <= 0:
+            raise ValueError(f"duration must be > 0, got {duration!r}")
+        self.dt = self.config.step_length
+        self.n_steps = int(round(self.duration / self.dt))
+        self.time = 0.0
+        self.step_index = 0
+        c = self.config
+        # -- per-vehicle state (slot = departure index) --------------------------------
+        self.state = np.zeros(n, np.int8)
+        self.depart_time = departures.time.astype(np.float64)
+        self.is_rv = departures.is_rv.astype(bool)
+        self.route = departures.route.astype(np.int32)
+        self.route_base = routes.edge_ptr[self.route].astype(np.int32)
+        self.route_len = (routes.edge_ptr[self.route + 1] - routes.edge_ptr[self.route]).astype(np.int32)
+        self.k = np.zeros(n, np.int32)  # index of the current (or last normal) edge in the route
+        self.lane = np.full(n, -1, np.int32)
+        self.pos = np.zeros(n)  # m, front bumper along the lane
+        self.speed = np.zeros(n)
+        self.insert_time = np.full(n, np.nan)
+        self.arrive_time = np.full(n, np.nan)
+        self.xing = routes.xing_ptr[self.route].astype(np.int32)  # next controlled crossing
+        self.xing_end = routes.xing_ptr[self.route + 1].astype(np.int32)
+        self.zone_wait = np.zeros(n)  # s waited in the current control zone
+        self.rv_cmd = np.full(n, NO_COMMAND, np.int8)
+        self.committed = np.zeros(n, bool)  # RV past the point where it can still stop
+        self.hold = np.zeros(n)  # s held stopped under a Stop command in the current zone
+        self.rv_conflict = np.zeros(n, bool)  # set on entering a junction with a conflict
+        types = [c.rv if rv else c.hv for rv in self.is_rv.tolist()] if n else []
+        self.length = np.array([t.length for t in types], dtype=np.float64)
+        self.min_gap = np.array([t.min_gap for t in types], dtype=np.float64)
+        self.accel = np.array([t.accel for t in types], dtype=np.float64)
+        self.decel = np.array([t.decel for t in types], dtype=np.float64)
+        self.emergency = np.array([t.emergency_decel for t in types], dtype=np.float64)
+        self.tau = np.array([t.tau for t in types], dtype=np.float64)
+        self.delta = np.array([t.delta for t in types], dtype=np.float64)
+        self.speed_factor = np.array([t.speed_factor for t in types], dtype=np.float64)
+        self._next_departure = 0
+        # -- static lookups ---------------------------------------------------------------
+        g = graph
+        self._link_ctrl = inter.junction_ctrl[g.link_junction] if g.n_links else np.zeros(0, np.int32)
+        self._rv_mode = c.junction_mode == "rv"
+        self._signal_mode = c.junction_mode == "signal"
+        self._tl_cycle = np.array([g.phase_duration[g.tl_phase_ptr[t]:g.tl_phase_ptr[t + 1]].sum()
+                                   for t in range(len(g.tl_ids))])
+        self.metrics = MetricsRecorder(self)
+        self._collision_rows_prev = np.zeros(len(g.foe_link), bool)
+        self._requests = np.zeros(0, np.int64)
+        self.last_entries = _empty_entries()
+
+    # ================================================================================
+    @property
+    def done(self) -> bool:
+        return self.step_index >= self.n_steps
+
+    @property
+    def active(self) -> np.ndarray:
+        return np.flatnonzero(self.state == ACTIVE)
+
+    def decision_requests(self) -> dict[str, np.ndarray]:
+        """RVs in a control zone that have not entered the junction (only in ``rv`` mode).
+
+        Keys: ``vehicle`` (slot ids), ``intersection``, ``direction`` (global direction
+        index), ``movement`` (DIR_CODES), ``distance`` (m to the stop line), ``speed``,
+        ``command`` (current command, -1 none).
+        """
+        v = self._requests
+        x = self.xing[v]
+        return {
+            "vehicle": v.copy(),
+            "intersection": self.routes.xing_ctrl[x] if len(v) else np.zeros(0, np.int32),
+            "direction": self.routes.xing_dir[x] if len(v) else np.zeros(0, np.int32),
+            "movement": self.routes.xing_movement[x] if len(v) else np.zeros(0, np.int8),
+            "distance": self._line_distance(v),
+            "speed": self.speed[v].copy(),
+            "command": self.rv_cmd[v].copy(),
+        }
+
+    # ================================================================================
+    def step(self, vehicles=None, actions=None) -> None:
+        """Advance one step. ``vehicles``/``actions``: Stop(0)/Go(1) for awaiting RVs."""
+        if self.done:
+            raise EngineError(f"the run is finished (t = {self.time:g} s of {self.duration:g} s); reset to run again")
+        if vehicles is not None:
+            self._apply_commands(vehicles, actions)
+        c, g, dt = self.config, self.graph, self.dt
+        self._insert()
+        act = self.active
+        self.last_entries = _empty_entries()
+        if len(act):
+            self._advance(act)
+        self.time = (self.step_index + 1) * dt
+        self.step_index += 1
+        act = self.active
+        self.metrics.record_step(act)
+        self._requests = self._compute_requests(act) if self._rv_mode else np.zeros(0, np.int64)
+
+    def run(self, controller=None, progress=None) -> None:
+        """Step to the end; ``controller(engine) -> (vehicles, actions)`` in rv mode."""
+        while not self.done:
+            if controller is not None and len(self._requests):
+                self.step(*controller(self))
+            else:
+                self.step()
+            if progress is not None:
+                progress(self)
+
+    # ================================================================================
+    def _apply_commands(self, vehicles, actions) -> None:
+        vehicles = np.asarray(vehicles, dtype=np.int64).reshape(-1)
+        actions = np.asarray(actions).reshape(-1)
+        if vehicles.shape != actions.shape:
+            raise EngineError(f"{len(vehicles)} vehicles but {len(actions)} actions")
+        if len(vehicles) == 0:
+            return
+        if not np.isin(actions, (STOP, GO)).all():
+            raise EngineError(f"actions must be 0 (Stop) or 1 (Go), got {np.unique(actions).tolist()}")
+        bad = ~np.isin(vehicles, self._requests)
+        if bad.any():
+            raise EngineError(f"vehicles {vehicles[bad][:10].tolist()} are not awaiting a decision")
+        if len(np.unique(vehicles)) != len(vehicles):
+            raise EngineError("a vehicle was given more than one command")
+        self.rv_cmd[vehicles] = actions.astype(np.int8)
+
+    def _insert(self) -> None:
+        g, c = self.graph, self.config
+        t = self.time + 1e-9
+        end = int(np.searchsorted(self.depart_time, t, side="right"))
+        cand = np.flatnonzero(self.state[:end] == PENDING)
+        if len(cand) == 0:
+            return
+        first_edge = self.routes.edges[self.route_base[cand]]
+        # FIFO per origin edge: up to one insertion per lane per step, in departure order
+        order = np.lexsort((cand, first_edge))
+        cand, first_edge = cand[order], first_edge[order]
+        new_group = np.r_[True, first_edge[1:] != first_edge[:-1]]
+        group_start = np.maximum.accumulate(np.where(new_group, np.arange(len(cand)), 0))
+        rank = np.arange(len(cand)) - group_start
+        rear = self._lane_rear_space()
+        for r in range(int(np.diff(g.edge_lane_ptr).max(initial=1))):
+            sel = cand[rank == r]
+            if len(sel) == 0:
+                break
+            lane, space = self._choose_lane(sel, np.zeros(len(sel), np.int32), rear)
+            ok = (lane >= 0) & (space >= self.length[sel] + self.min_gap[sel])
+            # a blocked vehicle blocks the ones behind it on its origin edge
+            blocked_edges = self.routes.edges[self.route_base[sel[~ok]]]
+            sel, lane = sel[ok], lane[ok]
+            if len(sel):
+                self.state[sel] = ACTIVE
+                self.lane[sel] = lane
+                self.pos[sel] = self.length[sel]
+                self.speed[sel] = np.minimum(c.depart_speed, g.lane_speed[lane] * self.speed_factor[sel])
+                self.k[sel] = 0
+                self.insert_time[sel] = self.time
+                rear[lane] = 0.0
+            if len(blocked_edges):
+                keep = ~np.isin(first_edge, blocked_edges) | (rank < r)
+                cand, first_edge, rank = cand[keep], first_edge[keep], rank[keep]
+
+    def _lane_rear_space(self) -> np.ndarray:
+        """Per lane: free length from its start to the rearmost vehicle's rear (lane length if empty)."""
+        g = self.graph
+        space = g.lane_length.copy()
+        act = self.active
+        if len(act):
+            np.minimum.at(space, self.lane[act], self.pos[act] - self.length[act])
+        return space
+
+    def _next_edge(self, v: np.ndarray, k: np.ndarray | None = None) -> np.ndarray:
+        k = self.k[v] if k is None else k
+        has = k + 1 < self.route_len[v]
+        idx = np.where(has, self.route_base[v] + k + 1, 0)
+        return np.where(has, self.routes.edges[idx], -1)
+
+    def _choose_lane(self, v: np.ndarray, k: np.ndarray, rear: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Lane on route edge k for vehicles v: most free space among those connecting to the next edge."""
+        g = self.graph
+        edge = self.routes.edges[self.route_base[v] + k]
+        nxt = self._next_edge(v, k)
+        owner, rows = csr_expand(g.edge_lane_ptr, edge)
+        lanes = g.edge_lanes[rows]
+        ok = g.lane_passenger[lanes] & ((nxt[owner] < 0) | (g.connection(lanes, nxt[owner]) >= 0))
+        score = np.where(ok, rear[lanes], -_INF)
+        best_lane = np.full(len(v), -1, np.int32)
+        best_score = np.full(len(v), -_INF)
+        if len(rows):
+            order = np.lexsort((-score, owner))
+            first = np.r_[True, owner[order][1:] != owner[order][:-1]]
+            o = order[first]
+            best_lane[owner[o]] = np.where(ok[o], lanes[o], -1)
+            best_score[owner[o]] = score[o]
+        return best_lane, best_score
+
+    def _coord(self, v: np.ndarray) -> np.ndarray:
+        """Route coordinate of the front bumper."""
+        g, r = self.graph, self.routes
+        flat = self.route_base[v] + self.k[v]
+        lane = self.lane[v]
+        internal = g.lane_internal[lane]
+        base = r.edge_start[flat] + np.where(internal, r.edge_len[flat] + g.lane_link_offset[lane], 0.0)
+        return base + self.pos[v]
+
+    def _line_distance(self, v: np.ndarray) -> np.ndarray:
+        """Distance (m) to the next controlled stop line; inf when none is left on the route."""
+        has = self.xing[v] < self.xing_end[v]
+        line = np.where(has, self.routes.xing_line[np.where(has, self.xing[v], 0)], _INF) if len(v) else np.zeros(0)
+        return line - self._coord(v)
+
+    # ================================================================================
+    def _advance(self, act: np.ndarray) -> None:
+        g, c, dt = self.graph, self.config, self.dt
+        lane, pos, v = self.lane[act], self.pos[act], self.speed[act]
+        length = self.length[act]
+        # --- leaders on the same lane --------------------------------------------------
+        order = np.lexsort((pos, lane))
+        s_act, s_lane, s_pos = act[order], lane[order], pos[order]
+        same = np.r_[s_lane[1:] == s_lane[:-1], False]
+        gap = np.full(len(act), _INF)
+        lead_v = np.zeros(len(act))
+        idx_next = np.minimum(np.arange(len(act)) + 1, len(act) - 1)
+        gap_sorted = np.where(same, s_pos[idx_next] - self.length[s_act[idx_next]] - s_pos, _INF)
+        lv_sorted = np.where(same, self.speed[s_act[idx_next]], 0.0)
+        gap[order], lead_v[order] = gap_sorted, lv_sorted
+        front = np.zeros(len(act), bool)
+        front[order] = ~same  # no leader on its own lane
+        # per-lane rearmost vehicle (for look-ahead into the lane)
+        is_rear = np.r_[True, s_lane[1:] != s_lane[:-1]]
+        lane_rear = np.full(g.n_lanes, _INF)
+        lane_rear_speed = np.zeros(g.n_lanes)
+        lane_rear[s_lane[is_rear]] = s_pos[is_rear] - self.length[s_act[is_rear]]
+        lane_rear_speed[s_lane[is_rear]] = self.speed[s_act[is_rear]]
+        # --- look ahead across lane ends for the front vehicles --------------------------
+        fi = np.flatnonzero(front)
+        fv = act[fi]
+        dist = g.lane_length[lane[fi]] - pos[fi]
+        cur, kk = lane[fi].copy(), self.k[fv].copy()
+        horizon = np.maximum(c.approach_horizon, v[fi] ** 2 / (2 * self.decel[fv]) + v[fi] * 3)
+        searching = np.ones(len(fi), bool)
+        first_link = np.full(len(fi), -1, np.int32)
+        for depth in range(c.max_lookahead_lanes):
+            nl = np.full(len(fi), -1, np.int32)
+            internal = g.lane_internal[cur]
+            nl[internal] = g.lane_next[cur[internal]]
+            normal = searching & ~internal
+            if normal.any():
+                ne = self._next_edge(fv[normal], kk[normal])
+                cn = g.connection(cur[normal], ne)
+                link = np.where(cn >= 0, g.conn_link[np.maximum(cn, 0)], -1)
+                nl[normal] = np.where(link >= 0, g.link_first_lane[np.maximum(link, 0)], -1)
+                if depth == 0:
+                    first_link[normal] = link
+            exits = internal & (nl >= 0) & ~g.lane_internal[np.maximum(nl, 0)]
+            kk = kk + exits
+            searching &= nl >= 0
+            if not searching.any():
+                break
+            nls = np.maximum(nl, 0)
+            hit = searching & np.isfinite(lane_rear[nls])
+            gap[fi[hit]] = dist[hit] + lane_rear[nls[hit]]
+            lead_v[fi[hit]] = lane_rear_speed[nls[hit]]
+            searching &= ~hit
+            dist = dist + np.where(searching, g.lane_length[nls], 0.0)
+            cur = np.where(searching, nls, cur)
+            searching &= dist < horizon
+            if not searching.any():
+                break
+        # --- junction decisions for front vehicles on normal lanes ---------------------
+        stop_dist = np.full(len(act), _INF)  # distance to a line the vehicle must halt at
+        on_normal = ~g.lane_internal[lane[fi]]
+        dec = np.flatnonzero(on_normal & (first_link >= 0))
+        entries_forced = np.zeros(0, np.int64)
+        if len(dec):
+            dv_ = fv[dec]
+            link = first_link[dec]
+            d_line = g.lane_length[self.lane[dv_]] - self.pos[dv_]
+            blocked, forced = self._junction_blocked(act, dv_, link, d_line, lane_rear, lane_rear_speed)
+            stop_dist[fi[dec[blocked]]] = d_line[blocked]
+            entries_forced = dv_[forced]
+            self.committed[entries_forced] = True
+            self.metrics.forced_commits += int(len(entries_forced))
+        # RVs told to Stop halt at the controlled line even from upstream lanes
+        if self._rv_mode:
+            stopping = self.is_rv[act] & (self.rv_cmd[act] == STOP) & ~self.committed[act]
+            if stopping.any():
+                sv = act[stopping]
+                dl = self._line_distance(sv)
+                stop_dist[stopping] = np.minimum(stop_dist[stopping], dl)
+        # --- IDM ----------------------------------------------------------------------
+        v0 = g.lane_speed[lane] * self.speed_factor[act]
+        line_gap = stop_dist - c.stop_line_margin + self.min_gap[act]
+        use_line = line_gap < gap
+        eff_gap = np.where(use_line, line_gap, gap)
+        eff_dv = v - np.where(use_line, 0.0, lead_v)
+        a = idm_acceleration(v, v0, eff_gap, eff_dv, self.accel[act], self.decel[act], self.tau[act],
+                             self.delta[act], self.min_gap[act])
+        a = np.maximum(a, -self.emergency[act])
+        v_new = np.maximum(v + a * dt, 0.0)
+        # never pass through the leader, never overshoot a line it must halt at
+        v_new = np.minimum(v_new, np.maximum(gap, 0.0) / dt)
+        v_new = np.minimum(v_new, np.maximum(stop_dist - c.stop_line_margin * 0, 0.0) / dt)
+        self.speed[act] = v_new
+        self.pos[act] = pos + v_new * dt
+        self._transitions(act)
+
+    def _junction_blocked(self, act, veh, link, d_line, lane_rear, lane_rear_speed):
+        """For front vehicles ``veh`` about to use ``link``: must they halt at the line?
+
+        Returns (blocked, forced_commit). Rules per DESIGN.md section 3: signals (red,
+        yellow if it can stop), right of way with gap acceptance for priority links, RV
+        Stop/Go in rv mode, and a keep-clear check on the exit lane.
+        """
+        g, c = self.graph, self.config
+        v = self.speed[veh]
+        eta_self = d_line / np.maximum(v, 0.1)
+        # per-link junction occupancy (rearmost rear along the link) and approach time
+        inside = act[g.lane_internal[self.lane[act]]]
+        link_min_rear = np.full(g.n_links, _INF)
+        if len(inside):
+            il = self.lane[inside]
+            np.minimum.at(link_min_rear, g.lane_link[il], g.lane_link_offset[il] + self.pos[inside] - self.length[inside])
+        link_eta = np.full(g.n_links, _INF)
+        moving = (v > 1.0) & (d_line < c.approach_horizon)
+        np.minimum.at(link_eta, link[moving], eta_self[moving])
+        # foe rows of each deciding vehicle's link
+        owner, rows = csr_expand(g.foe_ptr, link)
+        foe = g.foe_link[rows]
+        occupied = link_min_rear[foe] < g.foe_cross_other[rows]
+        yield_to = g.foe_yield[rows] & (link_eta[foe] < eta_self[owner] + c.gap_acceptance)
+        n = len(veh)
+        occ_any = np.zeros(n, bool)
+        yld_any = np.zeros(n, bool)
+        np.logical_or.at(occ_any, owner, occupied)
+        np.logical_or.at(yld_any, owner, yield_to)
+        blocked = occ_any | yld_any
+        # signals
+        tl = g.link_tl[link]
+        ctrl = self._link_ctrl[link]
+        has_sig = tl >= 0
+        if has_sig.any():
+            sig = np.full(n, SIG_OFF, np.int8)
+            sig[has_sig] = self._signal_state(tl[has_sig], g.link_tl_index[link[has_sig]])
+            can_stop = v ** 2 / (2 * self.decel[veh]) <= d_line + 0.5
+            red = (sig == SIG_RED) | ((sig == SIG_YELLOW) & can_stop)
+            through = (sig == SIG_GREEN_MAJOR) | ((sig == SIG_YELLOW) & ~can_stop)
+            blocked = np.where(has_sig & red, True, blocked)
+            blocked = np.where(has_sig & through, occ_any, blocked)
+        # keep clear: no room on the exit lane
+        if c.keep_clear:
+            to = g.link_to_lane[link]
+            jammed = (lane_rear[to] < self.length[veh] + self.min_gap[veh] * 0.5) & (lane_rear_speed[to] < 1.0)
+            blocked |= jammed
+        forced = np.zeros(n, bool)
+        if self._rv_mode:
+            rv = self.is_rv[veh] & (ctrl >= 0)
+            cmd = self.rv_cmd[veh]
+            go = rv & ((cmd == GO) | self.committed[veh])
+            stop = rv & (cmd == STOP) & ~self.committed[veh]
+            cannot = v ** 2 / (2 * self.decel[veh]) > d_line + 0.5
+            forced = stop & cannot
+            blocked = np.where(go | forced, False, np.where(stop, True, blocked))
+        # a vehicle that cannot stop even at emergency deceleration goes on
+        hopeless = blocked & (v ** 2 / (2 * self.emergency[veh]) > d_line + 0.5)
+        blocked &= ~hopeless
+        return blocked, forced
+
+    def _signal_state(self, tl: np.ndarray, tl_index: np.ndarray) -> np.ndarray:
+        g = self.graph
+        cycle = self._tl_cycle[tl]
+        tpos = np.mod(self.time - g.tl_offset[tl], cycle)
+        # phase: first phase whose cumulative end exceeds tpos (few phases per program)
+        start = g.tl_phase_ptr[tl]
+        count = g.tl_phase_ptr[tl + 1] - start
+        phase = start.copy()
+        acc = np.zeros(len(tl))
+        for p in range(int(count.max(initial=0))):
+            valid = p < count
+            idx = np.where(valid, start + p, start)
+            dur = g.phase_duration[idx]
+            inside = valid & (tpos >= acc) & (tpos < acc + dur)
+            phase = np.where(inside, idx, phase)
+            acc = acc + np.where(valid, dur, 0.0)
+        return g.phase_signal[phase, tl_index]
+
+    def signal_states(self) -> np.ndarray:
+        """Signal code of every link now (SIG_OFF for links without a signal)."""
+        g = self.graph
+        out = np.full(g.n_links, SIG_OFF, np.int8)
+        if self._signal_mode:
+            has = g.link_tl >= 0
+            out[has] = self._signal_state(g.link_tl[has], g.link_tl_index[has])
+        return out
+
+    # ================================================================================
+    def _transitions(self, act: np.ndarray) -> None:
+        """Carry vehicles past lane ends: into junctions, out of them, or off the network."""
+        g = self.graph
+        rear = None
+        entered_v, entered_link = [], []
+        for _ in range(12):
+            over = act[self.pos[act] > g.lane_length[self.lane[act]]]
+            if len(over) == 0:
+                break
+            ln = self.lane[over]
+            excess = self.pos[over] - g.lane_length[ln]
+            internal = g.lane_internal[ln]
+            # inside a junction: next internal lane, or out onto the next edge
+            iv, iln = over[internal], ln[internal]
+            if len(iv):
+                nl = g.lane_next[iln]
+                to_normal = ~g.lane_internal[nl]
+                self.lane[iv[~to_normal]] = nl[~to_normal]
+                self.pos[iv[~to_normal]] = excess[internal][~to_normal]
+                out = iv[to_normal]
+                if len(out):
+                    if rear is None:
+                        rear = self._lane_rear_space()
+                    self.k[out] += 1
+                    new_lane, _ = self._choose_lane(out, self.k[out], rear)
+                    fallback = nl[to_normal]
+                    new_lane = np.where(new_lane >= 0, new_lane, fallback)
+                    self.lane[out] = new_lane
+                    self.pos[out] = excess[internal][to_normal]
+                    rear[new_lane] = np.minimum(rear[new_lane], self.pos[out] - self.length[out])
+            # end of a normal lane: arrive, or enter the junction
+            nv, nln = over[~internal], ln[~internal]
+            if len(nv):
+                last = self.k[nv] + 1 >= self.route_len[nv]
+                arr = nv[last]
+                if len(arr):
+                    self.state[arr] = ARRIVED
+                    self.arrive_time[arr] = self.time + self.dt
+                    self.lane[arr] = -1
+                go = nv[~last]
+                if len(go):
+                    cn = g.connection(self.lane[go], self._next_edge(go))
+                    link = g.conn_link[np.maximum(cn, 0)]
+                    # a lane without a connection to the next edge cannot occur with our lane choice
+                    self.lane[go] = g.link_first_lane[link]
+                    self.pos[go] = excess[~internal][~last]
+                    entered_v.append(go)
+                    entered_link.append(link)
+            act = act[self.state[act] == ACTIVE]
+        if entered_v:
+            self._on_junction_entry(np.concatenate(entered_v), np.concatenate(entered_link))
+
+    def _on_junction_entry(self, veh: np.ndarray, link: np.ndarray) -> None:
+        """Conflicts, passages and RV release for vehicles that entered a junction link."""
+        g = self.graph
+        act = self.active
+        inside = act[g.lane_internal[self.lane[act]]]
+        # rearmost rear per link, excluding nothing: an entrant is on its own link, never a foe of itself
+        link_min_rear = np.full(g.n_links, _INF)
+        if len(inside):
+            il = self.lane[inside]
+            np.minimum.at(link_min_rear, g.lane_link[il], g.lane_link_offset[il] + self.pos[inside] - self.length[inside])
+        owner, rows = csr_expand(g.foe_ptr, link)
+        hit = link_min_rear[g.foe_link[rows]] < g.foe_cross_other[rows]
+        conflict = np.zeros(len(veh), bool)
+        np.logical_or.at(conflict, owner, hit)
+        junction = g.link_junction[link]
+        ctrl = self._link_ctrl[link]
+        rv_go = self.is_rv[veh] & (self.rv_cmd[veh] == GO) | self.committed[veh]
+        self.rv_conflict[veh] = conflict & self.is_rv[veh]
+        self.metrics.record_conflicts(junction, conflict, rv_go & conflict)
+        # passages through controlled intersections
+        x = self.xing[veh]
+        passing = (ctrl >= 0) & (x < self.xing_end[veh])
+        pv = veh[passing]
+        if len(pv):
+            self.metrics.record_passages(pv, self.xing[pv], self.zone_wait[pv], self.hold[pv])
+            self.xing[pv] += 1
+            self.zone_wait[pv] = 0.0
+            self.hold[pv] = 0.0
+        self.last_entries = {
+            "vehicle": veh, "link": link, "junction": junction, "intersection": ctrl,
+            "conflict": conflict, "command": self.rv_cmd[veh].copy(), "forced": self.committed[veh].copy(),
+        }
+        self.rv_cmd[veh] = NO_COMMAND
+        self.committed[veh] = False
+
+    def _compute_requests(self, act: np.ndarray) -> np.ndarray:
+        g = self.graph
+        rv = act[self.is_rv[act] & ~self.committed[act]]
+        if len(rv) == 0:
+            return np.zeros(0, np.int64)
+        rv = rv[~g.lane_internal[self.lane[rv]]]
+        d = self._line_distance(rv)
+        return rv[(d <= self.config.control_zone_length) & (d >= -1e-6)].astype(np.int64)
+
+    # ================================================================================
+    def collisions_now(self) -> np.ndarray:
+        """Foe-pair rows whose crossing point is covered by vehicles on both links."""
+        g = self.graph
+        act = self.active
+        inside = act[g.lane_internal[self.lane[act]]]
+        covered = np.zeros(len(g.foe_link), bool)
+        if len(inside):
+            il = self.lane[inside]
+            lp = g.lane_link_offset[il] + self.pos[inside]
+            owner, rows = csr_expand(g.foe_ptr, g.lane_link[il])
+            cross = g.foe_cross_self[rows]
+            cov = (lp[owner] - self.length[inside][owner] <= cross) & (cross <= lp[owner])
+            covered[rows[cov]] = True
+        rev = g.foe_reverse
+        return covered & np.where(rev >= 0, covered[np.maximum(rev, 0)], False)
+
+
+def _empty_entries() -> dict[str, np.ndarray]:
+    z = np.zeros(0, np.int64)
+    return {"vehicle": z, "link": z, "junction": z, "intersection": z, "conflict": np.zeros(0, bool),
+            "command": np.zeros(0, np.int8), "forced": np.zeros(0, bool)}

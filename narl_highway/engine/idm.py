@@ -1,0 +1,40 @@
+"""Vectorized Intelligent Driver Model (Treiber et al. 2000), the same law SUMO's
+``carFollowModel="IDM"`` implements. Pure functions over arrays."""
+from __future__ import annotations
+
+import numpy as np
+
+
+def idm_acceleration(v, v0, gap, dv, accel, decel, tau, delta, min_gap):
+    """IDM acceleration.
+
+    v: own speed (m/s); v0: desired speed; gap: net distance to the leader's rear (m,
+    bumper to bumper, np.inf when free); dv: v - v_leader; accel/decel: a, b; tau: T;
+    min_gap: s0.
+    """
+    s_star = min_gap + np.maximum(0.0, v * tau + v * dv / (2.0 * np.sqrt(accel * decel)))
+    free = 1.0 - np.power(np.maximum(v, 0.0) / np.maximum(v0, 1e-6), delta)
+    gap = np.maximum(gap, 1e-3)
+    interaction = np.where(np.isfinite(gap), (s_star / gap) ** 2, 0.0)
+    return accel * (free - interaction)
+
+
+def steady_state_gap(v, v0, tau, delta, min_gap):
+    """Equilibrium gap of IDM at speed v (acceleration zero behind a leader at speed v)."""
+    return (min_gap + v * tau) / np.sqrt(1.0 - (v / v0) ** delta)
+
+
+def csr_expand(ptr: np.ndarray, owners: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For each owner o (index into ptr's rows), all rows ptr[o]:ptr[o+1].
+
+    Returns (position in ``owners`` of each row, row index), without a Python loop.
+    """
+    start = ptr[owners]
+    count = ptr[owners + 1] - start
+    total = int(count.sum())
+    if total == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    pos = np.repeat(np.arange(len(owners)), count)
+    first = np.cumsum(count) - count
+    rows = start[pos] + (np.arange(total) - first[pos])
+    return pos, rows
