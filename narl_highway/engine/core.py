@@ -361,7 +361,7 @@ class Engine:
         """
         g, c = self.graph, self.config
         v = self.speed[veh]
-        eta_self = d_line / np.maximum(v, 0.1)
+        eta_self = d_line / np.maximum(v, 1.0)
         # per-link junction occupancy (rearmost rear along the link) and approach time
         inside = act[g.lane_internal[self.lane[act]]]
         link_min_rear = np.full(g.n_links, _INF)
@@ -400,6 +400,7 @@ class Engine:
             jammed = (lane_rear[to] < self.length[veh] + self.min_gap[veh] * 0.5) & (lane_rear_speed[to] < 1.0)
             blocked |= jammed
         forced = np.zeros(n, bool)
+        go = np.zeros(n, bool)
         if self._rv_mode:
             rv = self.is_rv[veh] & (ctrl >= 0)
             cmd = self.rv_cmd[veh]
@@ -411,6 +412,20 @@ class Engine:
         # a vehicle that cannot stop even at emergency deceleration goes on
         hopeless = blocked & (v ** 2 / (2 * self.emergency[veh]) > d_line + 0.5)
         blocked &= ~hopeless
+        # two vehicles about to enter foe links in the same step: the one that must yield
+        # (or, between equals, the later departure) waits; RVs told Go never wait
+        entering = ~blocked & (d_line <= v * self.dt + 0.5 * self.accel[veh] * self.dt ** 2 + 0.1)
+        if entering.sum() > 1:
+            link_veh = np.full(g.n_links, -1, np.int64)
+            link_veh[link[entering]] = np.flatnonzero(entering)
+            other = link_veh[foe]
+            clash = entering[owner] & (other >= 0) & (other != owner)
+            loses = clash & (g.foe_yield[rows] | (~g.foe_yield[g.foe_reverse[rows]] & (veh[owner] > veh[np.maximum(other, 0)])))
+            if self._rv_mode:
+                loses &= ~(go | forced)[owner]
+            lose_any = np.zeros(n, bool)
+            np.logical_or.at(lose_any, owner, loses)
+            blocked |= lose_any & ~hopeless
         return blocked, forced
 
     def _signal_state(self, tl: np.ndarray, tl_index: np.ndarray) -> np.ndarray:
@@ -536,6 +551,13 @@ class Engine:
         rv = rv[~g.lane_internal[self.lane[rv]]]
         d = self._line_distance(rv)
         return rv[(d <= self.config.control_zone_length) & (d >= -1e-6)].astype(np.int64)
+
+    def link_occupancy(self) -> np.ndarray:
+        """Vehicles inside each junction link now."""
+        g = self.graph
+        act = self.active
+        inside = act[g.lane_internal[self.lane[act]]]
+        return np.bincount(g.lane_link[self.lane[inside]], minlength=g.n_links)
 
     # ================================================================================
     def collisions_now(self) -> np.ndarray:

@@ -30,6 +30,7 @@ class CompiledRoutes:
     xing_dir: np.ndarray  # int32 global direction index (Intersections.dir_*)
     xing_line: np.ndarray  # float64 route coordinate of the stop line
     xing_movement: np.ndarray  # int8 movement (DIR_CODES) through the intersection
+    xing_link: np.ndarray  # int32 a link of that movement (from the edge's first connecting lane)
 
     @property
     def n_routes(self) -> int:
@@ -40,7 +41,7 @@ def compile_routes(graph: LaneGraph, inter: Intersections, routes, route_ids=Non
     eidx = graph.edge_index()
     route_ids = route_ids or [str(i) for i in range(len(routes))]
     edge_ptr, flat, starts, lens = [0], [], [], []
-    xptr, xctrl, xstep, xdir, xline, xmov = [0], [], [], [], [], []
+    xptr, xctrl, xstep, xdir, xline, xmov, xlink = [0], [], [], [], [], [], []
     for rid, route in zip(route_ids, routes):
         idx = []
         for e in route:
@@ -71,6 +72,7 @@ def compile_routes(graph: LaneGraph, inter: Intersections, routes, route_ids=Non
                     xdir.append(int(inter.edge_dir[e]))
                     xline.append(pos)
                     xmov.append(int(graph.link_dir[link]))
+                    xlink.append(link)
                 pos += float(graph.link_length[link])
         flat.extend(idx)
         edge_ptr.append(len(flat))
@@ -79,5 +81,5 @@ def compile_routes(graph: LaneGraph, inter: Intersections, routes, route_ids=Non
     return CompiledRoutes(
         edge_ptr=i32(edge_ptr), edges=i32(flat), edge_start=np.array(starts), edge_len=np.array(lens),
         xing_ptr=i32(xptr), xing_ctrl=i32(xctrl), xing_step=i32(xstep), xing_dir=i32(xdir),
-        xing_line=np.array(xline), xing_movement=np.array(xmov, np.int8),
+        xing_line=np.array(xline), xing_movement=np.array(xmov, np.int8), xing_link=i32(xlink),
     )
