@@ -1,1 +1,194 @@
-def main():\n    pass
+"""The ``narl`` command line (typer)."""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+import typer
+from rich.console import Console
+from rich.table import Table
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, help="narl_highway: mixed human/robot traffic on city networks.")
+scenario_app = typer.Typer(no_args_is_help=True, help="Inspect scenarios.")
+app.add_typer(scenario_app, name="scenario")
+console = Console()
+
+
+def _fail(msg: str) -> None:
+    console.print(f"[bold red]error:[/] {msg}")
+    raise typer.Exit(2)
+
+
+def _load(name: str):
+    from .network.netxml import NetworkError
+    from .network.routes import RouteError
+    from .scenario import ScenarioError, load_scenario
+
+    try:
+        sc = load_scenario(name)
+        sc.validate()
+        return sc
+    except (ScenarioError, NetworkError, RouteError, FileNotFoundError, ValueError) as exc:
+        _fail(str(exc))
+
+
+# ---------------------------------------------------------------------------------------
+@scenario_app.command("info")
+def scenario_info(name: str = typer.Argument("colorado_springs", help="scenario name or folder")):
+    """Summary: intersections with their directions, lanes, km of road, links, routes, demand."""
+    t0 = time.perf_counter()
+    sc = _load(name)
+    g, inter = sc.lane_graph("signalized"), sc.intersections("signalized")
+    normal = ~g.lane_internal & g.lane_passenger
+    km = float(g.lane_length[normal].sum()) / 1000
+    edge_km = 0.0
+    for e in np.flatnonzero(~g.edge_internal):
+        edge_km += float(g.lane_length[g.lanes_of_edge(e)[0]])
+    console.print(f"[bold]{sc.name}[/]  {sc.description}")
+    console.print(f"loaded and compiled in {time.perf_counter() - t0:.2f} s (both variants)")
+    t = Table(title="network")
+    t.add_column("item"); t.add_column("value", justify="right")
+    rows = [
+        ("junctions", len(g.junction_ids)), ("edges (normal)", int((~g.edge_internal).sum())),
+        ("lanes (normal / internal)", f"{int((~g.lane_internal).sum())} / {int(g.lane_internal.sum())}"),
+        ("road length (km, centre lines)", f"{edge_km / 1000:.1f}"), ("lane length (km)", f"{km:.1f}"),
+        ("junction links", g.n_links), ("foe pairs", len(g.foe_link)), ("traffic lights", len(g.tl_ids)),
+        ("controlled intersections", inter.n), ("routes", len(sc.demand.routes)),
+        ("demand (veh/h)", f"{sc.demand.total_rate * 3600:.0f}"),
+    ]
+    for k, v in rows:
+        t.add_row(k, str(v))
+    console.print(t)
+    it = Table(title="controlled intersections")
+    for col in ("#", "junction", "directions", "movements per direction (incoming edge)", "downstream"):
+        it.add_column(col)
+    for i in range(inter.n):
+        dirs = inter.directions(i)
+        mov = "; ".join(f"{g.edge_ids[inter.dir_edge[d]]}: {','.join(inter.movements(d))}" for d in dirs)
+        down = sorted({int(x) for x in inter.out_downstream[inter.out_ptr[i]:inter.out_ptr[i + 1]] if x >= 0})
+        it.add_row(str(i), inter.ids[i][:40], str(len(dirs)), mov, ",".join(map(str, down)) or "-")
+    console.print(it)
+
+
+@scenario_app.command("plot")
+def scenario_plot(name: str = typer.Argument("colorado_springs"), out: Path = typer.Option(Path("map.png"), help="PNG file")):
+    """Draw the network with the controlled intersections marked and labelled."""
+    from .plots import plot_network
+
+    sc = _load(name)
+    plot_network(sc, out)
+    console.print(f"wrote {out}")
+
+
+# ---------------------------------------------------------------------------------------
+def _metrics_table(rows: list[tuple[str, dict]], title: str) -> Table:
+    t = Table(title=title)
+    t.add_column("run")
+    cols = [("mean_waiting", "wait/passage s", "{:.2f}"), ("queue_waiting", "queue wait s", "{:.1f}"),
+            ("passages", "passages", "{}"), ("arrived", "arrived", "{}"), ("insertion_queue", "ins. queue", "{}"),
+            ("total_time_spent_h", "TTS veh-h", "{:.1f}"), ("conflicts", "conflicts", "{}"),
+            ("collisions", "collisions", "{}"), ("forced_commits", "forced", "{}"), ("max_rv_hold", "max hold s", "{:.0f}")]
+    for _, head, _ in cols:
+        t.add_column(head, justify="right")
+    for name, s in rows:
+        t.add_row(name, *[fmt.format(s[k]) if not (isinstance(s[k], float) and math.isnan(s[k])) else "-" for k, _, fmt in cols])
+    return t
+
+
+@app.command()
+def simulate(
+    scenario: str = typer.Argument("colorado_springs"),
+    controller: str = typer.Option("signalized", help="signalized | unsignalized | always_go | fcfs"),
+    duration: float = typer.Option(1500.0, help="s"),
+    step_length: float = typer.Option(1.0, help="s"),
+    rv_rate: Optional[float] = typer.Option(None, help="RV share (default 0 for HV baselines, 0.6 otherwise)"),
+    seed: int = 0,
+    demand_scale: float = 1.0,
+    zone: float = typer.Option(30.0, help="control-zone length, m"),
+    warmup: float = typer.Option(500.0, help="measurement starts here, s"),
+):
+    """Run a scenario with a controller and print the metrics table."""
+    from tqdm import tqdm
+
+    from .engine.controllers import make_controller
+    from .simulation import make_engine
+
+    sc = _load(scenario)
+    mode = {"signalized": "signal", "unsignalized": "priority"}.get(controller, "rv")
+    ctrl = None
+    try:
+        if mode == "rv":
+            ctrl = make_controller(controller)
+        rv = rv_rate if rv_rate is not None else (0.0 if mode != "rv" else 0.6)
+        eng = make_engine(sc, duration=duration, seed=seed, rv_rate=rv, demand_scale=demand_scale, junction_mode=mode,
+                          step_length=step_length, control_zone_length=zone, measure_start=min(warmup, duration))
+    except ValueError as exc:
+        _fail(str(exc))
+    t0 = time.perf_counter()
+    with tqdm(total=eng.n_steps, desc=f"{sc.name} {controller}", unit="step", file=sys.stderr) as bar:
+        eng.run(ctrl, progress=lambda e: bar.update(1))
+    wall = time.perf_counter() - t0
+    s = eng.metrics.summary()
+    console.print(_metrics_table([(controller, s)], f"{sc.name}: {duration:g} s, step {step_length:g} s, RV {rv:.0%}, "
+                                 f"window {s['window'][0]:g}-{s['window'][1]:g} s"))
+    console.print(f"{s['vehicle_updates']:,} vehicle-updates in {wall:.2f} s = {s['vehicle_updates'] / wall:,.0f} /s")
+
+
+@app.command()
+def bench(
+    step_lengths: str = typer.Option("1.0,0.5", help="comma-separated step lengths, s"),
+    duration: float = 1500.0,
+    grids: str = typer.Option("1,2,4,8,16", help="grid sizes for the scaling table"),
+    sumo: bool = typer.Option(True, help="also run libsumo on the same departures"),
+):
+    """Engine vs libsumo on the same Colorado departures, and a scaling table over grids."""
+    import resource
+
+    from .simulation import make_departures, make_engine
+
+    sc = _load("colorado_springs")
+    dep = make_departures(sc, duration=duration, seed=0, rv_rate=0.0)
+    t = Table(title=f"Colorado Springs, {duration:g} s, HV only, signalized, {len(dep)} departures")
+    for col in ("step s", "engine veh-upd/s", "libsumo veh-upd/s", "ratio", "engine wall s", "sumo wall s"):
+        t.add_column(col, justify="right")
+    for dt in [float(x) for x in step_lengths.split(",")]:
+        eng = make_engine(sc, dep, junction_mode="signal", step_length=dt)
+        t0 = time.perf_counter()
+        eng.run()
+        w = time.perf_counter() - t0
+        ups = eng.metrics.vehicle_updates / w
+        s_ups, s_wall = float("nan"), float("nan")
+        if sumo:
+            from .validation.replay import replay_departures_isolated
+
+            r = replay_departures_isolated(sc.net_path("signalized"), dep, step_length=dt, duration=duration)
+            s_ups, s_wall = r["updates_per_s"], r["wall_s"]
+        t.add_row(f"{dt:g}", f"{ups:,.0f}", f"{s_ups:,.0f}", f"{ups / s_ups:.1f}x" if s_ups == s_ups else "-",
+                  f"{w:.2f}", f"{s_wall:.2f}")
+    console.print(t)
+    gt = Table(title="scaling over grids (engine, signalized, 600 s, step 1 s)")
+    for col in ("grid", "controlled", "veh-updates", "veh-upd/s", "us/veh-update", "wall s"):
+        gt.add_column(col, justify="right")
+    for n in [int(x) for x in grids.split(",")]:
+        gsc = _load(f"grid-{n}x{n}")
+        eng = make_engine(gsc, duration=600.0, seed=0, junction_mode="signal")
+        t0 = time.perf_counter()
+        eng.run()
+        w = time.perf_counter() - t0
+        u = eng.metrics.vehicle_updates
+        gt.add_row(f"{n}x{n}", str(gsc.intersections().n), f"{u:,}", f"{u / w:,.0f}", f"{1e6 * w / max(u, 1):.2f}", f"{w:.2f}")
+    console.print(gt)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    console.print(f"peak memory (this process): {peak:.0f} MiB")
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

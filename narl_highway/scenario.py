@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import re
 from dataclasses import dataclass, field
-from functools import cached_property
 from pathlib import Path
 
 from .demand import DemandTable
@@ -63,6 +62,14 @@ class Scenario:
             routes = compile_routes(graph, inter, self.demand.routes, self.demand.route_ids)
             cache[variant] = (graph, inter, routes)
         return cache[variant]
+
+    @classmethod
+    def from_net(cls, net: str | Path, demand: DemandTable, controlled=(), unsignalized_net: str | Path | None = None,
+                 name: str = "custom") -> "Scenario":
+        """A scenario from a net file (and optionally its unsignalized twin), for tests and scripts."""
+        net = Path(net)
+        nets = {"signalized": net, "unsignalized": Path(unsignalized_net) if unsignalized_net else net}
+        return cls(name=name, folder=net.parent, description="", nets=nets, demand=demand, controlled=tuple(controlled))
 
     def validate(self) -> None:
         """Compile both variants: every route connected, every controlled id present."""

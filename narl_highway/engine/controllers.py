@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..semantics import GO, STOP
+from .idm import csr_expand
 
 
 class AlwaysGo:
@@ -21,21 +22,51 @@ class AlwaysGo:
 
 
 class FirstComeFirstServed:
-    """Go only when no vehicle on a foe link of the RV's movement is inside the junction."""
+    """Go only when no vehicle on a foe link is inside the junction or already granted Go.
+
+    Among requests on foe links in the same step, the one nearest its stop line goes
+    first (ties: lower vehicle id); the others are told Stop.
+    """
 
     name = "fcfs"
 
     def __call__(self, engine):
-        req = engine.decision_requests()
-        occupied = engine.link_occupancy() > 0
         g = engine.graph
-        link = engine.routes.xing_link[engine.xing[req["vehicle"]]]
-        from .idm import csr_expand
-
+        req = engine.decision_requests()
+        veh, dist = req["vehicle"], req["distance"]
+        link = engine.routes.xing_link[engine.xing[veh]]
+        busy_link = engine.link_occupancy() > 0
+        # an RV granted Go that is first in its lane reserves its link until it enters
+        act = engine.active
+        lane_front = np.full(g.n_lanes, -np.inf)
+        np.maximum.at(lane_front, engine.lane[act], engine.pos[act])
+        granted = act[(engine.rv_cmd[act] == GO) & (engine.xing[act] < engine.xing_end[act])]
+        granted = granted[engine.pos[granted] >= lane_front[engine.lane[granted]]]
+        busy_link[engine.routes.xing_link[engine.xing[granted]]] = True
         owner, rows = csr_expand(g.foe_ptr, link)
-        busy = np.zeros(len(link), bool)
-        np.logical_or.at(busy, owner, occupied[g.foe_link[rows]])
-        return req["vehicle"], np.where(busy, STOP, GO).astype(np.int8)
+        foe = g.foe_link[rows]
+        busy = np.zeros(len(veh), bool)
+        np.logical_or.at(busy, owner, busy_link[foe])
+        # only the RV nearest the line in each lane is decided; RVs queued behind it go
+        # with it when they take the same link, else wait (a grant behind a held vehicle
+        # would reserve a link it cannot reach)
+        lane = engine.lane[veh]
+        key = dist + 1e-6 * veh
+        head_key = np.full(g.n_lanes, np.inf)
+        np.minimum.at(head_key, lane, key)
+        head = key == head_key[lane]
+        cand = head & ~busy
+        best = np.full(g.n_links, np.inf)
+        np.minimum.at(best, link[cand], key[cand])
+        loses = cand[owner] & (best[foe] < key[owner])
+        lose = np.zeros(len(veh), bool)
+        np.logical_or.at(lose, owner, loses)
+        head_go = np.zeros(g.n_lanes, bool)
+        head_link = np.full(g.n_lanes, -1)
+        head_go[lane[head]] = (cand & ~lose)[head]
+        head_link[lane[head]] = link[head]
+        go = head_go[lane] & (head_link[lane] == link)
+        return veh, np.where(go, GO, STOP).astype(np.int8)
 
 
 CONTROLLERS = {"always_go": AlwaysGo, "fcfs": FirstComeFirstServed}

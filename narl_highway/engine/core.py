@@ -92,6 +92,7 @@ class Engine:
         self._signal_mode = c.junction_mode == "signal"
         self._tl_cycle = np.array([g.phase_duration[g.tl_phase_ptr[t]:g.tl_phase_ptr[t + 1]].sum()
                                    for t in range(len(g.tl_ids))])
+        self._xing_line_padded = np.r_[routes.xing_line, _INF]  # index -1: no crossing left
         self.metrics = MetricsRecorder(self)
         self._collision_rows_prev = np.zeros(len(g.foe_link), bool)
         self._requests = np.zeros(0, np.int64)
@@ -253,7 +254,7 @@ class Engine:
     def _line_distance(self, v: np.ndarray) -> np.ndarray:
         """Distance (m) to the next controlled stop line; inf when none is left on the route."""
         has = self.xing[v] < self.xing_end[v]
-        line = np.where(has, self.routes.xing_line[np.where(has, self.xing[v], 0)], _INF) if len(v) else np.zeros(0)
+        line = self._xing_line_padded[np.where(has, self.xing[v], -1)]
         return line - self._coord(v)
 
     # ================================================================================
@@ -347,7 +348,7 @@ class Engine:
         v_new = np.maximum(v + a * dt, 0.0)
         # never pass through the leader, never overshoot a line it must halt at
         v_new = np.minimum(v_new, np.maximum(gap, 0.0) / dt)
-        v_new = np.minimum(v_new, np.maximum(stop_dist - c.stop_line_margin * 0, 0.0) / dt)
+        v_new = np.minimum(v_new, np.maximum(stop_dist - c.stop_line_margin, 0.0) / dt)
         self.speed[act] = v_new
         self.pos[act] = pos + v_new * dt
         self._transitions(act)
@@ -414,7 +415,7 @@ class Engine:
         blocked &= ~hopeless
         # two vehicles about to enter foe links in the same step: the one that must yield
         # (or, between equals, the later departure) waits; RVs told Go never wait
-        entering = ~blocked & (d_line <= v * self.dt + 0.5 * self.accel[veh] * self.dt ** 2 + 0.1)
+        entering = ~blocked & (d_line <= (v + self.accel[veh] * self.dt) * self.dt + 0.1)  # Euler: x += v_new dt
         if entering.sum() > 1:
             link_veh = np.full(g.n_links, -1, np.int64)
             link_veh[link[entering]] = np.flatnonzero(entering)

@@ -1,0 +1,63 @@
+"""Small SUMO nets built with netgenerate/netconvert for tests."""
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+
+from narl_highway.demand import DemandTable
+from narl_highway.scenario import Scenario
+
+
+def _tool(name: str) -> str:
+    exe = shutil.which(name)
+    if exe is None:
+        import sumo  # the eclipse-sumo wheel
+
+        exe = str(Path(sumo.SUMO_HOME) / "bin" / name)
+    return exe
+
+
+def straight_road(tmp: Path, segments: int = 3, length: float = 400.0, speed: float = 15.0, lanes: int = 1) -> Path:
+    """A one-way chain of ``segments`` edges A0->B0->C0..., priority junctions between."""
+    out = tmp / f"road{segments}.net.xml"
+    subprocess.run([_tool("netgenerate"), "--grid", "--grid.x-number", str(segments + 1), "--grid.y-number", "1",
+                    "--grid.length", str(length), "--default.lanenumber", str(lanes), "--default.speed", str(speed),
+                    "--no-turnarounds", "true", "-o", str(out)], check=True, capture_output=True)
+    return out
+
+
+def cross(tmp: Path, tls: bool, arm: float = 200.0, speed: float = 13.89, red_for: str | None = None) -> Path:
+    """A single 4-way intersection (node B1) with 200 m arms; with or without a signal."""
+    out = tmp / f"cross_{'tls' if tls else 'prio'}.net.xml"
+    args = [_tool("netgenerate"), "--grid", "--grid.number", "3", "--grid.length", str(arm), "--default.speed", str(speed),
+            "--no-turnarounds", "true", "-o", str(out)]
+    if tls:
+        args += ["--tls.set", "B1", "--tls.default-type", "static"]
+    subprocess.run(args, check=True, capture_output=True)
+    return out
+
+
+def single_route_demand(routes: list[list[str]], rate: float = 0.1) -> DemandTable:
+    return DemandTable(tuple(f"r{i}" for i in range(len(routes))), tuple(tuple(r) for r in routes),
+                       np.full(len(routes), rate))
+
+
+def cross_scenario(tmp: Path, rate: float = 0.08) -> Scenario:
+    sig = cross(tmp, tls=True)
+    prio = cross(tmp, tls=False)
+    routes = [["A1B1", "B1C1"], ["C1B1", "B1A1"], ["B0B1", "B1B2"], ["B2B1", "B1B0"],
+              ["A1B1", "B1B2"], ["B0B1", "B1A1"], ["C1B1", "B1B0"], ["B2B1", "B1C1"]]
+    return Scenario.from_net(sig, single_route_demand(routes, rate), controlled=["B1"], unsignalized_net=prio, name="cross")
+
+
+def set_program(net: Path, states: list[tuple[float, str]]) -> None:
+    """Replace the phases of the (single) tlLogic in ``net``."""
+    text = net.read_text()
+    phases = "".join(f'        <phase duration="{d}" state="{s}"/>\n' for d, s in states)
+    text = re.sub(r"(<tlLogic[^>]*>\n)(.*?)(\s*</tlLogic>)", lambda m: m.group(1) + phases.rstrip("\n") + m.group(3),
+                  text, flags=re.S)
+    net.write_text(text)
