@@ -45,9 +45,7 @@ def scenario_info(name: str = typer.Argument("colorado_springs", help="scenario 
     g, inter = sc.lane_graph("signalized"), sc.intersections("signalized")
     normal = ~g.lane_internal & g.lane_passenger
     km = float(g.lane_length[normal].sum()) / 1000
-    edge_km = 0.0
-    for e in np.flatnonzero(~g.edge_internal):
-        edge_km += float(g.lane_length[g.lanes_of_edge(e)[0]])
+    road_m = sum(float(g.lane_length[g.lanes_of_edge(e)[0]]) for e in np.flatnonzero(~g.edge_internal))
     console.print(f"[bold]{sc.name}[/]  {sc.description}")
     console.print(f"loaded and compiled in {time.perf_counter() - t0:.2f} s (both variants)")
     t = Table(title="network")
@@ -55,7 +53,7 @@ def scenario_info(name: str = typer.Argument("colorado_springs", help="scenario 
     rows = [
         ("junctions", len(g.junction_ids)), ("edges (normal)", int((~g.edge_internal).sum())),
         ("lanes (normal / internal)", f"{int((~g.lane_internal).sum())} / {int(g.lane_internal.sum())}"),
-        ("road length (km, centre lines)", f"{edge_km / 1000:.1f}"), ("lane length (km)", f"{km:.1f}"),
+        ("road length (km, one lane per edge)", f"{road_m / 1000:.1f}"), ("lane length (km)", f"{km:.1f}"),
         ("junction links", g.n_links), ("foe pairs", len(g.foe_link)), ("traffic lights", len(g.tl_ids)),
         ("controlled intersections", inter.n), ("routes", len(sc.demand.routes)),
         ("demand (veh/h)", f"{sc.demand.total_rate * 3600:.0f}"),
@@ -85,17 +83,29 @@ def scenario_plot(name: str = typer.Argument("colorado_springs"), out: Path = ty
 
 
 # ---------------------------------------------------------------------------------------
+_METRIC_ROWS = [
+    ("mean_waiting", "mean waiting per passage (s)", "{:.2f}"), ("queue_waiting", "queue waiting, Wang et al. (s)", "{:.1f}"),
+    ("passages", "passages in window", "{}"), ("departures", "departures", "{}"), ("inserted", "inserted", "{}"),
+    ("arrived", "arrived", "{}"), ("active", "still in network", "{}"), ("insertion_queue", "queued for insertion", "{}"),
+    ("total_time_spent_h", "total time spent (veh-h)", "{:.1f}"), ("mean_travel_time", "mean travel time (s)", "{:.1f}"),
+    ("conflicts_controlled", "conflicts (controlled)", "{}"), ("conflicts", "conflicts (all junctions)", "{}"),
+    ("collisions", "hard collisions", "{}"), ("forced_commits", "forced commits", "{}"),
+    ("max_rv_hold", "longest RV hold (s)", "{:.0f}"), ("rv_share_spread", "RV share spread (std)", "{:.3f}"),
+]
+
+
 def _metrics_table(rows: list[tuple[str, dict]], title: str) -> Table:
+    """Metrics as rows, runs as columns (reads well in an 80-column terminal)."""
     t = Table(title=title)
-    t.add_column("run")
-    cols = [("mean_waiting", "wait/passage s", "{:.2f}"), ("queue_waiting", "queue wait s", "{:.1f}"),
-            ("passages", "passages", "{}"), ("arrived", "arrived", "{}"), ("insertion_queue", "ins. queue", "{}"),
-            ("total_time_spent_h", "TTS veh-h", "{:.1f}"), ("conflicts", "conflicts", "{}"),
-            ("collisions", "collisions", "{}"), ("forced_commits", "forced", "{}"), ("max_rv_hold", "max hold s", "{:.0f}")]
-    for _, head, _ in cols:
-        t.add_column(head, justify="right")
-    for name, s in rows:
-        t.add_row(name, *[fmt.format(s[k]) if not (isinstance(s[k], float) and math.isnan(s[k])) else "-" for k, _, fmt in cols])
+    t.add_column("metric")
+    for name, _ in rows:
+        t.add_column(name, justify="right")
+    for key, label, fmt in _METRIC_ROWS:
+        cells = []
+        for _, s in rows:
+            v = s[key]
+            cells.append("-" if isinstance(v, float) and math.isnan(v) else fmt.format(v))
+        t.add_row(label, *cells)
     return t
 
 
@@ -125,7 +135,8 @@ def simulate(
             ctrl = make_controller(controller)
         rv = rv_rate if rv_rate is not None else (0.0 if mode != "rv" else 0.6)
         eng = make_engine(sc, duration=duration, seed=seed, rv_rate=rv, demand_scale=demand_scale, junction_mode=mode,
-                          step_length=step_length, control_zone_length=zone, measure_start=min(warmup, duration))
+                          step_length=step_length, control_zone_length=zone,
+                          measure_start=warmup if warmup < duration else 0.0)
     except ValueError as exc:
         _fail(str(exc))
     t0 = time.perf_counter()

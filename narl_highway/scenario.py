@@ -93,7 +93,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     text = str(name_or_path)
     m = _GRID.match(text)
     if m:
-        from .scenarios.grid import ensure_grid
+        from .scenarios import ensure_grid
 
         folder = ensure_grid(int(m.group(1)), int(m.group(2)))
     elif (builtin_dir() / text / "scenario.json").exists():
