@@ -23,7 +23,9 @@
   origin's rate ``rate_per_origin`` (veh/s) is split ``1 - turn_share`` straight and
   ``turn_share`` evenly over the turning routes. On a square grid this puts about
   ``rate_per_origin`` on every approach of every intersection;
-- ``controlled``: all grid intersections (rows*cols), in row-major order from ``A0``.
+- ``controlled``: all grid intersections (rows*cols), in row-major order from ``A0``
+  (``grid.junction_grid_index`` in ``scenario.json`` maps each to ``[row, col]``, row 0
+  at the bottom, col 0 at the left).
 
 Default load: 0.1 veh/s = 360 veh/h per origin (about 360 veh/h on every approach of a
 square grid, 180 veh/h per lane): moderate, both variants flow without insertion
@@ -40,7 +42,6 @@ import json
 import math
 import shutil
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -134,7 +135,6 @@ def build_grid(
 
     out_dir = Path(out_dir).resolve()
     out_dir.parent.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
     work = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.work-", dir=out_dir.parent))
     try:
@@ -169,7 +169,8 @@ def build_grid(
         meta = {
             "name": f"grid-{rows}x{cols}",
             "description": (
-                f"Synthetic {rows}x{cols} arterial grid: {rows * cols} four-way intersections {block_length:g} m apart, "
+                f"Synthetic {rows}x{cols} arterial grid: {rows * cols} four-way intersection{'s' if rows * cols > 1 else ''} "
+                f"{block_length:g} m apart, "
                 f"{lanes} lane(s) per direction at {speed:g} m/s, {n_origins} fringe origins at "
                 f"{rate_per_origin * 3600:g} veh/h each ({demand.total_rate * 3600:g} veh/h in total)."
             ),
