@@ -16,9 +16,9 @@ each target computation. ``act(..., deterministic=True)`` uses the mean weights.
 
 from __future__ import annotations
 
+import io
 import math
 import os
-import tempfile
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -26,6 +26,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from ..fileio import atomic_write_bytes
 from .config import RainbowConfig
 from .distributional import project_distribution
 from .network import RainbowNetwork
@@ -246,19 +247,9 @@ class RainbowAgent:
             "noise_generator": self.noise_generator.get_state(),
             "noise_generator_device": self.device.type,
         }
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "wb") as f:
-                torch.save(payload, f)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        buf = io.BytesIO()
+        torch.save(payload, buf)
+        path = atomic_write_bytes(path, buf.getvalue())
         return path
 
     @classmethod

@@ -7,13 +7,7 @@ from narl_highway.agents.distributional import make_support, project_distributio
 SUPPORT = make_support(-2.0, 2.0, 5)
 
 
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    """Tiny networks: intra-op threading only adds overhead (and stalls on a busy box)."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 P = torch.tensor([0.1, 0.2, 0.3, 0.2, 0.2])
 
 

@@ -7,13 +7,7 @@ from narl_highway.agents.network import RainbowNetwork
 from narl_highway.agents.noisy import NoisyLinear
 
 
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    """Tiny networks: intra-op threading only adds overhead (and stalls on a busy box)."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 CFG = RainbowConfig(hidden_sizes=(32, 32, 16), num_atoms=11, v_min=-5.0, v_max=5.0)
 

@@ -5,13 +5,7 @@ from torch.nn import functional as F
 from narl_highway.agents.noisy import NoisyLinear, reset_noise
 
 
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    """Tiny networks: intra-op threading only adds overhead (and stalls on a busy box)."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _layer(seed=0):

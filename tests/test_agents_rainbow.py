@@ -15,13 +15,7 @@ from narl_highway.agents.rainbow import (
 from narl_highway.agents.replay import PrioritizedReplayBuffer
 
 
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    """Tiny networks: intra-op threading only adds overhead (and stalls on a busy box)."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 SMALL = RainbowConfig(
     hidden_sizes=(64, 64),
