@@ -24,6 +24,7 @@ from ..network.routes import CompiledRoutes
 from ..semantics import GO, STOP
 from .config import EngineConfig
 from .idm import csr_expand, idm_acceleration
+from .kernels import insert_vehicles, lane_rear_space, lookahead, transitions
 from .metrics import MetricsRecorder
 
 PENDING, ACTIVE, ARRIVED = 0, 1, 2
@@ -173,74 +174,25 @@ class Engine:
         self.rv_cmd[vehicles] = actions.astype(np.int8)
 
     def _insert(self) -> None:
-        g, c = self.graph, self.config
-        t = self.time + 1e-9
-        end = int(np.searchsorted(self.depart_time, t, side="right"))
+        g, r = self.graph, self.routes
+        end = int(np.searchsorted(self.depart_time, self.time + 1e-9, side="right"))
         cand = np.flatnonzero(self.state[:end] == PENDING)
         if len(cand) == 0:
             return
-        first_edge = self.routes.edges[self.route_base[cand]]
-        # FIFO per origin edge: up to one insertion per lane per step, in departure order
-        order = np.lexsort((cand, first_edge))
-        cand, first_edge = cand[order], first_edge[order]
-        new_group = np.r_[True, first_edge[1:] != first_edge[:-1]]
-        group_start = np.maximum.accumulate(np.where(new_group, np.arange(len(cand)), 0))
-        rank = np.arange(len(cand)) - group_start
-        rear = self._lane_rear_space()
-        for r in range(int(np.diff(g.edge_lane_ptr).max(initial=1))):
-            sel = cand[rank == r]
-            if len(sel) == 0:
-                break
-            lane, space = self._choose_lane(sel, np.zeros(len(sel), np.int32), rear)
-            ok = (lane >= 0) & (space >= self.length[sel] + self.min_gap[sel])
-            # a blocked vehicle blocks the ones behind it on its origin edge
-            blocked_edges = self.routes.edges[self.route_base[sel[~ok]]]
-            sel, lane = sel[ok], lane[ok]
-            if len(sel):
-                self.state[sel] = ACTIVE
-                self.lane[sel] = lane
-                self.pos[sel] = self.length[sel]
-                self.speed[sel] = np.minimum(c.depart_speed, g.lane_speed[lane] * self.speed_factor[sel])
-                self.k[sel] = 0
-                self.insert_time[sel] = self.time
-                rear[lane] = 0.0
-            if len(blocked_edges):
-                keep = ~np.isin(first_edge, blocked_edges) | (rank < r)
-                cand, first_edge, rank = cand[keep], first_edge[keep], rank[keep]
+        insert_vehicles(cand, self.time, self.config.depart_speed, self.state, self.lane, self.pos, self.speed, self.k,
+                        self.insert_time, self.length, self.min_gap, self.speed_factor, self.route_base,
+                        self.route_len, r.edges, g.edge_lane_ptr, g.edge_lanes, g.lane_passenger, g.lane_speed,
+                        g.conn_key, g.n_edges, self._lane_rear_space())
 
     def _lane_rear_space(self) -> np.ndarray:
         """Per lane: free length from its start to the rearmost vehicle's rear (lane length if empty)."""
-        g = self.graph
-        space = g.lane_length.copy()
-        act = self.active
-        if len(act):
-            np.minimum.at(space, self.lane[act], self.pos[act] - self.length[act])
-        return space
+        return lane_rear_space(self.active, self.lane, self.pos, self.length, self.graph.lane_length)
 
     def _next_edge(self, v: np.ndarray, k: np.ndarray | None = None) -> np.ndarray:
         k = self.k[v] if k is None else k
         has = k + 1 < self.route_len[v]
         idx = np.where(has, self.route_base[v] + k + 1, 0)
         return np.where(has, self.routes.edges[idx], -1)
-
-    def _choose_lane(self, v: np.ndarray, k: np.ndarray, rear: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Lane on route edge k for vehicles v: most free space among those connecting to the next edge."""
-        g = self.graph
-        edge = self.routes.edges[self.route_base[v] + k]
-        nxt = self._next_edge(v, k)
-        owner, rows = csr_expand(g.edge_lane_ptr, edge)
-        lanes = g.edge_lanes[rows]
-        ok = g.lane_passenger[lanes] & ((nxt[owner] < 0) | (g.connection(lanes, nxt[owner]) >= 0))
-        score = np.where(ok, rear[lanes], -_INF)
-        best_lane = np.full(len(v), -1, np.int32)
-        best_score = np.full(len(v), -_INF)
-        if len(rows):
-            order = np.lexsort((-score, owner))
-            first = np.r_[True, owner[order][1:] != owner[order][:-1]]
-            o = order[first]
-            best_lane[owner[o]] = np.where(ok[o], lanes[o], -1)
-            best_score[owner[o]] = score[o]
-        return best_lane, best_score
 
     def _coord(self, v: np.ndarray) -> np.ndarray:
         """Route coordinate of the front bumper."""
@@ -283,38 +235,14 @@ class Engine:
         # --- look ahead across lane ends for the front vehicles --------------------------
         fi = np.flatnonzero(front)
         fv = act[fi]
-        dist = g.lane_length[lane[fi]] - pos[fi]
-        cur, kk = lane[fi].copy(), self.k[fv].copy()
         horizon = np.maximum(c.approach_horizon, v[fi] ** 2 / (2 * self.decel[fv]) + v[fi] * 3)
-        searching = np.ones(len(fi), bool)
-        first_link = np.full(len(fi), -1, np.int32)
-        for depth in range(c.max_lookahead_lanes):
-            nl = np.full(len(fi), -1, np.int32)
-            internal = g.lane_internal[cur]
-            nl[internal] = g.lane_next[cur[internal]]
-            normal = searching & ~internal
-            if normal.any():
-                ne = self._next_edge(fv[normal], kk[normal])
-                cn = g.connection(cur[normal], ne)
-                link = np.where(cn >= 0, g.conn_link[np.maximum(cn, 0)], -1)
-                nl[normal] = np.where(link >= 0, g.link_first_lane[np.maximum(link, 0)], -1)
-                if depth == 0:
-                    first_link[normal] = link
-            exits = internal & (nl >= 0) & ~g.lane_internal[np.maximum(nl, 0)]
-            kk = kk + exits
-            searching &= nl >= 0
-            if not searching.any():
-                break
-            nls = np.maximum(nl, 0)
-            hit = searching & np.isfinite(lane_rear[nls])
-            gap[fi[hit]] = dist[hit] + lane_rear[nls[hit]]
-            lead_v[fi[hit]] = lane_rear_speed[nls[hit]]
-            searching &= ~hit
-            dist = dist + np.where(searching, g.lane_length[nls], 0.0)
-            cur = np.where(searching, nls, cur)
-            searching &= dist < horizon
-            if not searching.any():
-                break
+        r = self.routes
+        gap_f, lead_f, first_link = lookahead(
+            fv, lane[fi], pos[fi], self.k[fv], horizon, self.route_base, self.route_len, r.edges, g.lane_internal,
+            g.lane_next, g.lane_length, g.conn_key, g.conn_link, g.n_edges, g.link_first_lane, lane_rear,
+            lane_rear_speed, c.max_lookahead_lanes)
+        gap[fi] = gap_f
+        lead_v[fi] = lead_f
         # --- junction decisions for front vehicles on normal lanes ---------------------
         stop_dist = np.full(len(act), _INF)  # distance to a line the vehicle must halt at
         on_normal = ~g.lane_internal[lane[fi]]
@@ -459,55 +387,13 @@ class Engine:
     # ================================================================================
     def _transitions(self, act: np.ndarray) -> None:
         """Carry vehicles past lane ends: into junctions, out of them, or off the network."""
-        g = self.graph
-        rear = None
-        entered_v, entered_link = [], []
-        for _ in range(12):
-            over = act[self.pos[act] > g.lane_length[self.lane[act]]]
-            if len(over) == 0:
-                break
-            ln = self.lane[over]
-            excess = self.pos[over] - g.lane_length[ln]
-            internal = g.lane_internal[ln]
-            # inside a junction: next internal lane, or out onto the next edge
-            iv, iln = over[internal], ln[internal]
-            if len(iv):
-                nl = g.lane_next[iln]
-                to_normal = ~g.lane_internal[nl]
-                self.lane[iv[~to_normal]] = nl[~to_normal]
-                self.pos[iv[~to_normal]] = excess[internal][~to_normal]
-                out = iv[to_normal]
-                if len(out):
-                    if rear is None:
-                        rear = self._lane_rear_space()
-                    self.k[out] += 1
-                    new_lane, _ = self._choose_lane(out, self.k[out], rear)
-                    fallback = nl[to_normal]
-                    new_lane = np.where(new_lane >= 0, new_lane, fallback)
-                    self.lane[out] = new_lane
-                    self.pos[out] = excess[internal][to_normal]
-                    rear[new_lane] = np.minimum(rear[new_lane], self.pos[out] - self.length[out])
-            # end of a normal lane: arrive, or enter the junction
-            nv, nln = over[~internal], ln[~internal]
-            if len(nv):
-                last = self.k[nv] + 1 >= self.route_len[nv]
-                arr = nv[last]
-                if len(arr):
-                    self.state[arr] = ARRIVED
-                    self.arrive_time[arr] = self.time + self.dt
-                    self.lane[arr] = -1
-                go = nv[~last]
-                if len(go):
-                    cn = g.connection(self.lane[go], self._next_edge(go))
-                    link = g.conn_link[np.maximum(cn, 0)]
-                    # a lane without a connection to the next edge cannot occur with our lane choice
-                    self.lane[go] = g.link_first_lane[link]
-                    self.pos[go] = excess[~internal][~last]
-                    entered_v.append(go)
-                    entered_link.append(link)
-            act = act[self.state[act] == ACTIVE]
-        if entered_v:
-            self._on_junction_entry(np.concatenate(entered_v), np.concatenate(entered_link))
+        g, r = self.graph, self.routes
+        veh, link = transitions(act, self.time + self.dt, self.state, self.lane, self.pos, self.k, self.arrive_time,
+                                self.length, self.route_base, self.route_len, r.edges, g.lane_internal, g.lane_next,
+                                g.lane_length, g.lane_passenger, g.edge_lane_ptr, g.edge_lanes, g.conn_key, g.conn_link,
+                                g.n_edges, g.link_first_lane, self._lane_rear_space())
+        if len(veh):
+            self._on_junction_entry(veh, link)
 
     def _on_junction_entry(self, veh: np.ndarray, link: np.ndarray) -> None:
         """Conflicts, passages and RV release for vehicles that entered a junction link."""
