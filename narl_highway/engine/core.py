@@ -237,10 +237,11 @@ class Engine:
         fv = act[fi]
         horizon = np.maximum(c.approach_horizon, v[fi] ** 2 / (2 * self.decel[fv]) + v[fi] * 3)
         r = self.routes
-        gap_f, lead_f, first_link = lookahead(
+        rear_space = np.minimum(lane_rear, g.lane_length)
+        gap_f, lead_f, first_link, exit_lane = lookahead(
             fv, lane[fi], pos[fi], self.k[fv], horizon, self.route_base, self.route_len, r.edges, g.lane_internal,
-            g.lane_next, g.lane_length, g.conn_key, g.conn_link, g.n_edges, g.link_first_lane, lane_rear,
-            lane_rear_speed, c.max_lookahead_lanes)
+            g.lane_next, g.lane_length, g.lane_passenger, g.edge_lane_ptr, g.edge_lanes, g.conn_key, g.conn_link,
+            g.n_edges, g.link_first_lane, lane_rear, lane_rear_speed, rear_space, c.max_lookahead_lanes)
         gap[fi] = gap_f
         lead_v[fi] = lead_f
         # --- junction decisions for front vehicles on normal lanes ---------------------
@@ -252,7 +253,8 @@ class Engine:
             dv_ = fv[dec]
             link = first_link[dec]
             d_line = g.lane_length[self.lane[dv_]] - self.pos[dv_]
-            blocked, forced = self._junction_blocked(act, dv_, link, d_line, lane_rear, lane_rear_speed)
+            exit_to = np.where(exit_lane[dec] >= 0, exit_lane[dec], g.link_to_lane[link])
+            blocked, forced = self._junction_blocked(act, dv_, link, d_line, exit_to, lane_rear, lane_rear_speed)
             stop_dist[fi[dec[blocked]]] = d_line[blocked]
             entries_forced = dv_[forced]
             self.committed[entries_forced] = True
@@ -281,7 +283,7 @@ class Engine:
         self.pos[act] = pos + v_new * dt
         self._transitions(act)
 
-    def _junction_blocked(self, act, veh, link, d_line, lane_rear, lane_rear_speed):
+    def _junction_blocked(self, act, veh, link, d_line, exit_to, lane_rear, lane_rear_speed):
         """For front vehicles ``veh`` about to use ``link``: must they halt at the line?
 
         Returns (blocked, forced_commit). Rules per DESIGN.md section 3: signals (red,
@@ -325,7 +327,7 @@ class Engine:
             blocked = np.where(has_sig & through, occ_any, blocked)
         # keep clear: no room on the exit lane
         if c.keep_clear:
-            to = g.link_to_lane[link]
+            to = exit_to
             jammed = (lane_rear[to] < self.length[veh] + self.min_gap[veh] * 0.5) & (lane_rear_speed[to] < 1.0)
             blocked |= jammed
         forced = np.zeros(n, bool)

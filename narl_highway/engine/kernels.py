@@ -20,15 +20,21 @@ def _find_connection(conn_key, key):
 
 @njit(cache=True)
 def lookahead(fv, lane0, pos0, k0, horizon, route_base, route_len, route_edges, lane_internal, lane_next,
-              lane_length, conn_key, conn_link, n_edges, link_first_lane, lane_rear, lane_rear_speed, max_depth):
+              lane_length, lane_passenger, edge_lane_ptr, edge_lanes, conn_key, conn_link, n_edges, link_first_lane,
+              lane_rear, lane_rear_speed, rear_space, max_depth):
     """For lane-front vehicles ``fv``: the gap to the first vehicle ahead on the lanes of
-    their route (inf if none within ``horizon``), its speed, and the junction link they
-    take at the end of their current lane (-1 when on an internal lane or at route end).
+    their route (inf if none within ``horizon``), its speed, the junction link they take
+    at the end of their current lane (-1 when on an internal lane or at route end), and
+    the lane they will take after that link (-1 if not reached).
+
+    Leaving a junction, the walk continues on the lane :func:`choose_lane` will pick
+    (the lane choice happens there), so a vehicle sees the queue it will join.
     """
     n = fv.shape[0]
     gap = np.full(n, np.inf)
     lead_v = np.zeros(n)
     first_link = np.full(n, -1, np.int32)
+    exit_lane = np.full(n, -1, np.int32)
     for i in range(n):
         v = fv[i]
         cur = lane0[i]
@@ -39,6 +45,12 @@ def lookahead(fv, lane0, pos0, k0, horizon, route_base, route_len, route_edges, 
                 nl = lane_next[cur]
                 if nl >= 0 and not lane_internal[nl]:
                     k += 1
+                    chosen, _ = choose_lane(v, k, route_base, route_len, route_edges, edge_lane_ptr, edge_lanes,
+                                            lane_passenger, conn_key, n_edges, rear_space)
+                    if chosen >= 0:
+                        nl = chosen
+                    if exit_lane[i] < 0 and first_link[i] >= 0:
+                        exit_lane[i] = nl
             else:
                 if k + 1 >= route_len[v]:
                     break
@@ -59,7 +71,7 @@ def lookahead(fv, lane0, pos0, k0, horizon, route_base, route_len, route_edges, 
             cur = nl
             if dist >= horizon[i]:
                 break
-    return gap, lead_v, first_link
+    return gap, lead_v, first_link, exit_lane
 
 
 @njit(cache=True)
@@ -150,9 +162,10 @@ def transitions(act, t_end, state, lane, pos, k, arrive_time, length, route_base
                     if new_lane < 0:
                         new_lane = nl
                     lane[v] = new_lane
-                    pos[v] = excess
-                    if excess - length[v] < rear[new_lane]:
-                        rear[new_lane] = excess - length[v]
+                    # the look-ahead saw this lane's queue; never overlap the vehicle ahead
+                    pos[v] = max(0.0, min(excess, rear[new_lane]))
+                    if pos[v] - length[v] < rear[new_lane]:
+                        rear[new_lane] = pos[v] - length[v]
             else:
                 if k[v] + 1 >= route_len[v]:
                     state[v] = 2
