@@ -19,12 +19,13 @@ import numpy as np
 
 from ..demand import Departures
 from ..network.intersections import Intersections
-from ..network.lanegraph import SIG_GREEN_MAJOR, SIG_GREEN_MINOR, SIG_OFF, SIG_RED, SIG_STOP, SIG_YELLOW, LaneGraph
+from ..network.lanegraph import SIG_OFF, LaneGraph
 from ..network.routes import CompiledRoutes
 from ..semantics import GO, STOP
 from .config import EngineConfig
 from .idm import csr_expand, idm_acceleration
-from .kernels import insert_vehicles, lane_rear_space, lookahead, transitions
+from .kernels import (insert_vehicles, junction_blocked, lane_rear_space, link_min_rear, lookahead, tl_phases,
+                      transitions)
 from .metrics import MetricsRecorder
 
 PENDING, ACTIVE, ARRIVED = 0, 1, 2
@@ -91,8 +92,6 @@ class Engine:
         self._link_ctrl = inter.junction_ctrl[g.link_junction] if g.n_links else np.zeros(0, np.int32)
         self._rv_mode = c.junction_mode == "rv"
         self._signal_mode = c.junction_mode == "signal"
-        self._tl_cycle = np.array([g.phase_duration[g.tl_phase_ptr[t]:g.tl_phase_ptr[t + 1]].sum()
-                                   for t in range(len(g.tl_ids))])
         self._xing_line_padded = np.r_[routes.xing_line, _INF]  # index -1: no crossing left
         self.metrics = MetricsRecorder(self)
         self._collision_rows_prev = np.zeros(len(g.foe_link), bool)
@@ -284,98 +283,30 @@ class Engine:
         self._transitions(act)
 
     def _junction_blocked(self, act, veh, link, d_line, exit_to, lane_rear, lane_rear_speed):
-        """For front vehicles ``veh`` about to use ``link``: must they halt at the line?
+        """For front vehicles ``veh`` about to use ``link``: (blocked, forced commit).
 
-        Returns (blocked, forced_commit). Rules per DESIGN.md section 3: signals (red,
-        yellow if it can stop), right of way with gap acceptance for priority links, RV
-        Stop/Go in rv mode, and a keep-clear check on the exit lane.
+        The rules are documented on :func:`kernels.junction_blocked`.
         """
         g, c = self.graph, self.config
-        v = self.speed[veh]
-        eta_self = d_line / np.maximum(v, 1.0)
-        # per-link junction occupancy (rearmost rear along the link) and approach time
-        inside = act[g.lane_internal[self.lane[act]]]
-        link_min_rear = np.full(g.n_links, _INF)
-        if len(inside):
-            il = self.lane[inside]
-            np.minimum.at(link_min_rear, g.lane_link[il], g.lane_link_offset[il] + self.pos[inside] - self.length[inside])
-        link_eta = np.full(g.n_links, _INF)
-        moving = (v > 1.0) & (d_line < c.approach_horizon)
-        np.minimum.at(link_eta, link[moving], eta_self[moving])
-        # foe rows of each deciding vehicle's link
-        owner, rows = csr_expand(g.foe_ptr, link)
-        foe = g.foe_link[rows]
-        occupied = link_min_rear[foe] < g.foe_cross_other[rows]
-        yield_to = g.foe_yield[rows] & (link_eta[foe] < eta_self[owner] + c.gap_acceptance)
-        n = len(veh)
-        occ_any = np.zeros(n, bool)
-        yld_any = np.zeros(n, bool)
-        np.logical_or.at(occ_any, owner, occupied)
-        np.logical_or.at(yld_any, owner, yield_to)
-        blocked = occ_any | yld_any
-        # signals
-        tl = g.link_tl[link]
-        ctrl = self._link_ctrl[link]
-        has_sig = tl >= 0
-        if has_sig.any():
-            sig = np.full(n, SIG_OFF, np.int8)
-            sig[has_sig] = self._signal_state(tl[has_sig], g.link_tl_index[link[has_sig]])
-            can_stop = v ** 2 / (2 * self.decel[veh]) <= d_line + 0.5
-            red = (sig == SIG_RED) | ((sig == SIG_YELLOW) & can_stop)
-            through = (sig == SIG_GREEN_MAJOR) | ((sig == SIG_YELLOW) & ~can_stop)
-            blocked = np.where(has_sig & red, True, blocked)
-            blocked = np.where(has_sig & through, occ_any, blocked)
-        # keep clear: no room on the exit lane
-        if c.keep_clear:
-            to = exit_to
-            jammed = (lane_rear[to] < self.length[veh] + self.min_gap[veh] * 0.5) & (lane_rear_speed[to] < 1.0)
-            blocked |= jammed
-        forced = np.zeros(n, bool)
-        go = np.zeros(n, bool)
-        if self._rv_mode:
-            rv = self.is_rv[veh] & (ctrl >= 0)
-            cmd = self.rv_cmd[veh]
-            go = rv & ((cmd == GO) | self.committed[veh])
-            stop = rv & (cmd == STOP) & ~self.committed[veh]
-            cannot = v ** 2 / (2 * self.decel[veh]) > d_line + 0.5
-            forced = stop & cannot
-            blocked = np.where(go | forced, False, np.where(stop, True, blocked))
-        # a vehicle that cannot stop even at emergency deceleration goes on
-        hopeless = blocked & (v ** 2 / (2 * self.emergency[veh]) > d_line + 0.5)
-        blocked &= ~hopeless
-        # two vehicles about to enter foe links in the same step: the one that must yield
-        # (or, between equals, the later departure) waits; RVs told Go never wait
-        entering = ~blocked & (d_line <= (v + self.accel[veh] * self.dt) * self.dt + 0.1)  # Euler: x += v_new dt
-        if entering.sum() > 1:
-            link_veh = np.full(g.n_links, -1, np.int64)
-            link_veh[link[entering]] = np.flatnonzero(entering)
-            other = link_veh[foe]
-            clash = entering[owner] & (other >= 0) & (other != owner)
-            loses = clash & (g.foe_yield[rows] | (~g.foe_yield[g.foe_reverse[rows]] & (veh[owner] > veh[np.maximum(other, 0)])))
-            if self._rv_mode:
-                loses &= ~(go | forced)[owner]
-            lose_any = np.zeros(n, bool)
-            np.logical_or.at(lose_any, owner, loses)
-            blocked |= lose_any & ~hopeless
-        return blocked, forced
+        sig = np.full(len(veh), -1, np.int8)
+        if self._signal_mode:
+            tl = g.link_tl[link]
+            has = tl >= 0
+            if has.any():
+                phase = tl_phases(self.time, g.tl_offset, g.tl_phase_ptr, g.phase_duration)
+                sig[has] = g.phase_signal[phase[tl[has]], g.link_tl_index[link[has]]]
+        min_rear = link_min_rear(act, self.lane, self.pos, self.length, g.lane_internal, g.lane_link,
+                                 g.lane_link_offset, g.n_links)
+        return junction_blocked(
+            veh, link, d_line, exit_to, sig, self.speed, self.accel, self.decel, self.emergency, self.length,
+            self.min_gap, self.is_rv, self.rv_cmd, self.committed, self._link_ctrl, lane_rear, lane_rear_speed,
+            min_rear, g.foe_ptr, g.foe_link, g.foe_yield, g.foe_cross_other, g.foe_reverse, g.n_links, self.dt,
+            c.gap_acceptance, c.approach_horizon, c.keep_clear, self._rv_mode)
 
     def _signal_state(self, tl: np.ndarray, tl_index: np.ndarray) -> np.ndarray:
         g = self.graph
-        cycle = self._tl_cycle[tl]
-        tpos = np.mod(self.time - g.tl_offset[tl], cycle)
-        # phase: first phase whose cumulative end exceeds tpos (few phases per program)
-        start = g.tl_phase_ptr[tl]
-        count = g.tl_phase_ptr[tl + 1] - start
-        phase = start.copy()
-        acc = np.zeros(len(tl))
-        for p in range(int(count.max(initial=0))):
-            valid = p < count
-            idx = np.where(valid, start + p, start)
-            dur = g.phase_duration[idx]
-            inside = valid & (tpos >= acc) & (tpos < acc + dur)
-            phase = np.where(inside, idx, phase)
-            acc = acc + np.where(valid, dur, 0.0)
-        return g.phase_signal[phase, tl_index]
+        phase = tl_phases(self.time, g.tl_offset, g.tl_phase_ptr, g.phase_duration)
+        return g.phase_signal[phase[tl], tl_index]
 
     def signal_states(self) -> np.ndarray:
         """Signal code of every link now (SIG_OFF for links without a signal)."""

@@ -9,6 +9,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from ..network.lanegraph import SIG_GREEN_MAJOR, SIG_RED, SIG_YELLOW
+from ..semantics import GO, STOP
+
 
 @njit(cache=True)
 def _find_connection(conn_key, key):
@@ -180,3 +183,135 @@ def transitions(act, t_end, state, lane, pos, k, arrive_time, length, route_base
                 entry_link[n_entries] = link
                 n_entries += 1
     return entry_vehicle[:n_entries], entry_link[:n_entries]
+
+
+@njit(cache=True)
+def link_min_rear(act, lane, pos, length, lane_internal, lane_link, lane_link_offset, n_links):
+    """Per link: the rearmost rear bumper (distance along the link) of the vehicles inside."""
+    out = np.full(n_links, np.inf)
+    for i in range(act.shape[0]):
+        v = act[i]
+        ln = lane[v]
+        if ln >= 0 and lane_internal[ln]:
+            r = lane_link_offset[ln] + pos[v] - length[v]
+            lk = lane_link[ln]
+            if r < out[lk]:
+                out[lk] = r
+    return out
+
+
+@njit(cache=True)
+def tl_phases(time, tl_offset, tl_phase_ptr, phase_duration):
+    """Current phase (row of phase_signal) of every traffic-light program."""
+    n = tl_offset.shape[0]
+    out = np.empty(n, np.int64)
+    for t in range(n):
+        start, end = tl_phase_ptr[t], tl_phase_ptr[t + 1]
+        cycle = 0.0
+        for p in range(start, end):
+            cycle += phase_duration[p]
+        tpos = (time - tl_offset[t]) % cycle
+        acc = 0.0
+        out[t] = start
+        for p in range(start, end):
+            if tpos >= acc and tpos < acc + phase_duration[p]:
+                out[t] = p
+                break
+            acc += phase_duration[p]
+    return out
+
+
+@njit(cache=True)
+def junction_blocked(veh, link, d_line, exit_to, sig, speed, accel, decel, emergency, length, min_gap, is_rv, rv_cmd,
+                     committed, link_ctrl, lane_rear, lane_rear_speed, min_rear, foe_ptr, foe_link, foe_yield,
+                     foe_cross_other, foe_reverse, n_links, dt, gap_acceptance, approach_horizon, keep_clear, rv_mode):
+    """Must each front vehicle ``veh`` halt at its line instead of entering ``link``?
+
+    Rules (DESIGN.md section 3): a red signal, or yellow when it can still stop, halts it;
+    a major green lets it go unless a foe inside the junction has not cleared the crossing
+    point; otherwise (minor green, stop sign, no signal: ``sig`` < 0 or the minor codes)
+    it also yields to priority foes arriving within ``gap_acceptance`` s of it. The exit
+    lane must have room (keep clear). In rv mode an RV's Go overrides all of this, a Stop
+    halts it unless it cannot stop comfortably (a forced commit). A vehicle that cannot
+    stop even at emergency deceleration goes on. Of two vehicles about to enter foe links
+    in this step, the one that must yield (between equals: the larger slot) waits.
+    Returns (blocked, forced).
+    """
+    n = veh.shape[0]
+    blocked = np.zeros(n, np.bool_)
+    forced = np.zeros(n, np.bool_)
+    hopeless = np.zeros(n, np.bool_)
+    override = np.zeros(n, np.bool_)  # RV Go or forced commit: never arbitrated away
+    eta = np.empty(n)
+    link_eta = np.full(n_links, np.inf)
+    for i in range(n):
+        v = speed[veh[i]]
+        eta[i] = d_line[i] / max(v, 1.0)
+        if v > 1.0 and d_line[i] < approach_horizon and eta[i] < link_eta[link[i]]:
+            link_eta[link[i]] = eta[i]
+    for i in range(n):
+        x = veh[i]
+        v = speed[x]
+        lk = link[i]
+        occ = False
+        yld = False
+        for r in range(foe_ptr[lk], foe_ptr[lk + 1]):
+            f = foe_link[r]
+            if min_rear[f] < foe_cross_other[r]:
+                occ = True
+            if foe_yield[r] and link_eta[f] < eta[i] + gap_acceptance:
+                yld = True
+        b = occ or yld
+        s = sig[i]
+        if s >= 0:
+            can_stop = v * v / (2.0 * decel[x]) <= d_line[i] + 0.5
+            if s == SIG_RED or (s == SIG_YELLOW and can_stop):
+                b = True
+            elif s == SIG_GREEN_MAJOR or s == SIG_YELLOW:
+                b = occ
+        if keep_clear:
+            to = exit_to[i]
+            if lane_rear[to] < length[x] + 0.5 * min_gap[x] and lane_rear_speed[to] < 1.0:
+                b = True
+        if rv_mode and is_rv[x] and link_ctrl[lk] >= 0:
+            cmd = rv_cmd[x]
+            if cmd == GO or committed[x]:
+                b = False
+                override[i] = True
+            elif cmd == STOP:
+                if v * v / (2.0 * decel[x]) > d_line[i] + 0.5:
+                    forced[i] = True
+                    override[i] = True
+                    b = False
+                else:
+                    b = True
+        if b and v * v / (2.0 * emergency[x]) > d_line[i] + 0.5:
+            hopeless[i] = True
+            b = False
+        blocked[i] = b
+    # same-step arbitration between vehicles about to enter foe links
+    link_owner = np.full(n_links, -1, np.int64)
+    entering = np.zeros(n, np.bool_)
+    for i in range(n):
+        x = veh[i]
+        if not blocked[i] and d_line[i] <= (speed[x] + accel[x] * dt) * dt + 0.1:  # Euler: x += v_new dt
+            entering[i] = True
+            link_owner[link[i]] = i
+    lose = np.zeros(n, np.bool_)
+    for i in range(n):
+        if not entering[i] or override[i]:
+            continue
+        lk = link[i]
+        for r in range(foe_ptr[lk], foe_ptr[lk + 1]):
+            o = link_owner[foe_link[r]]
+            if o < 0 or o == i:
+                continue
+            rev = foe_reverse[r]
+            other_yields = foe_yield[rev] if rev >= 0 else False
+            if foe_yield[r] or (not other_yields and veh[i] > veh[o]):
+                lose[i] = True
+                break
+    for i in range(n):
+        if lose[i] and not hopeless[i]:
+            blocked[i] = True
+    return blocked, forced
