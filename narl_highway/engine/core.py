@@ -360,8 +360,10 @@ class Engine:
             "vehicle": veh, "link": link, "junction": junction, "intersection": ctrl,
             "conflict": conflict, "command": self.rv_cmd[veh].copy(), "forced": self.committed[veh].copy(),
         }
-        self.rv_cmd[veh] = NO_COMMAND
-        self.committed[veh] = False
+        # a command holds until the RV enters the junction it was given for (a zone can
+        # span a small uncontrolled junction upstream of the controlled one)
+        self.rv_cmd[pv] = NO_COMMAND
+        self.committed[pv] = False
 
     def _compute_requests(self, act: np.ndarray) -> np.ndarray:
         g = self.graph

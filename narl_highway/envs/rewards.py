@@ -1,0 +1,52 @@
+"""The NARL reward (DESIGN.md section 2), per RV decision, vectorized.
+
+``R = R_local + R_conflict + alpha * R_neighbor`` with, for an RV deciding ``a``:
+
+- ``R_local = +w_d`` on Go, ``-w_d`` on Stop, where ``w_d`` is the normalized average
+  waiting of the RV's own direction at the moment of the decision (the ``w`` entry of the
+  first direction of its observation: mean zone waiting / ``observation.wait_scale``,
+  clipped to [0, 1]);
+- ``R_conflict = -conflict_penalty`` (default 1) when the RV, after this decision, enters
+  its junction and the engine flags that entry as a conflict (a vehicle on a foe link is
+  inside the junction and has not cleared the crossing point). It is charged to the
+  RV's *last* decision before the entry, which is a Go, or a Stop the RV could no longer
+  obey (a forced commit: the transition records ``forced``). Else 0;
+- ``R_neighbor = max(0, p_target - p_current)`` on Go, 0 on Stop. ``p_current`` is the RV
+  share among the vehicles in the control zones of the *downstream* controlled
+  intersection on the RV's route (the crossing after its current one) at the moment of
+  the decision. When the route crosses no further controlled intersection,
+  ``R_neighbor = 0``; when the downstream zones are empty, ``p_current = p_empty``
+  (config ``reward.p_empty``; default None = ``p_target``, i.e. ``R_neighbor = 0``:
+  there is nothing to balance). ``p_target`` defaults to the configured RV rate.
+
+``alpha`` defaults to 1 for NARL observations and 0 for LocalRL (the single-intersection
+baseline of Wang et al. has no neighbor term).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..semantics import GO
+
+
+def decision_components(action: np.ndarray, w_own: np.ndarray, p_down: np.ndarray, has_down: np.ndarray,
+                        p_target: float, p_empty: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(R_local, R_neighbor) of decisions, known at decision time. R_neighbor is unweighted."""
+    action = np.asarray(action)
+    w_own = np.asarray(w_own, np.float64)
+    go = action == GO
+    r_local = np.where(go, w_own, -w_own)
+    p = np.asarray(p_down, np.float64)
+    fill = p_target if p_empty is None else p_empty
+    p = np.where(np.isfinite(p), p, fill)
+    r_neighbor = np.where(go & np.asarray(has_down, bool), np.maximum(0.0, p_target - p), 0.0)
+    return r_local, r_neighbor
+
+
+def conflict_component(conflict: np.ndarray, penalty: float = 1.0) -> np.ndarray:
+    """R_conflict of decisions whose junction entry was (True) or was not a conflict."""
+    return np.where(np.asarray(conflict, bool), -float(penalty), 0.0)
+
+
+def total_reward(r_local, r_conflict, r_neighbor, alpha: float) -> np.ndarray:
+    return np.asarray(r_local) + np.asarray(r_conflict) + alpha * np.asarray(r_neighbor)
