@@ -197,6 +197,111 @@ def bench(
     console.print(f"peak memory (this process): {peak:.0f} MiB")
 
 
+@app.command()
+def render(
+    scenario: str = typer.Argument("colorado_springs"),
+    controller: str = typer.Option("fcfs", help="signalized | unsignalized | always_go | fcfs | PATH to a checkpoint"),
+    out: Path = typer.Option(Path("rollout.mp4"), help=".mp4 or .gif"),
+    duration: float = typer.Option(60.0, help="simulated s"),
+    zoom: Optional[int] = typer.Option(None, help="zoom on this controlled intersection (index)"),
+    seed: int = 0,
+):
+    """Write a video of a rollout (every simulation sub-step is a frame: true speed)."""
+    from .rendering.video import render_rollout
+
+    ctrl = controller
+    env_config = None
+    if Path(controller).suffix == ".pt":
+        from .agents.evaluate import PolicyController
+
+        if not Path(controller).exists():
+            _fail(f"checkpoint not found: {controller}")
+        ctrl = PolicyController(controller)
+        obs_type = ctrl.metadata.get("obs_type", "NARL")
+        env_config = {"observation": {"type": obs_type}}
+    try:
+        r = render_rollout(sc_name(scenario), ctrl, out, duration=duration, zoom_intersection=zoom, seed=seed,
+                           env_config=env_config)
+    except (ValueError, FileNotFoundError) as exc:
+        _fail(str(exc))
+    console.print(f"wrote {r['path']}: {r['frames']} frames at {r['fps']:g} fps; rendered {r['fps_achieved']:.1f} frames/s")
+
+
+def sc_name(name: str) -> str:
+    _load(name)  # a clear error for an unknown scenario before any work
+    return name
+
+
+@app.command()
+def train(
+    scenario: str = typer.Option("colorado_springs"),
+    backend: str = typer.Option("light", help="light | sumo"),
+    policy: str = typer.Option("narl", help="narl | local"),
+    rv_rate: float = 0.6,
+    iterations: int = typer.Option(1000, help="training iterations (each env_steps_per_iteration decision steps)"),
+    steps_per_iteration: int = typer.Option(100, help="decision steps per iteration"),
+    seed: int = 0,
+    device: str = typer.Option("auto", help="auto | cpu | cuda"),
+    run_dir: Optional[Path] = typer.Option(None, help="default runs/<scenario>-<policy>-s<seed>"),
+    duration: float = typer.Option(1500.0, help="simulated s per training episode"),
+    warmup: float = typer.Option(500.0, help="s; the episode metrics are measured after it"),
+    resume: bool = typer.Option(False, help="continue from run_dir's checkpoint"),
+    checkpoint_every: int = 50,
+    learning_starts: int = typer.Option(5000, help="transitions before the first update"),
+    buffer_capacity: int = 1_000_000,
+):
+    """Train one Rainbow DQN policy shared by all RVs; TensorBoard scalars under run_dir/tb."""
+    from .agents.config import RainbowConfig
+    from .agents.train import TrainArgs, train as run_train
+
+    rd = run_dir or Path("runs") / f"{scenario}-{policy}-s{seed}"
+    try:
+        cfg = RainbowConfig(env_steps_per_iteration=steps_per_iteration, learning_starts=learning_starts,
+                            buffer_capacity=buffer_capacity)
+        args = TrainArgs(scenario=sc_name(scenario), backend=backend, policy=policy, rv_rate=rv_rate,
+                         iterations=iterations, seed=seed, device=device, run_dir=str(rd), duration=duration,
+                         checkpoint_every=checkpoint_every, resume=resume, env={"warmup": min(warmup, duration / 2)},
+                         rainbow=cfg)
+        r = run_train(args)
+    except (ValueError, RuntimeError, FileNotFoundError) as exc:
+        _fail(str(exc))
+    console.print(f"checkpoint {r['checkpoint']}: {r['global_step']} decision steps, {r['updates']} updates, "
+                  f"{r['episodes']} episodes in {r['wall_s']:.0f} s on {r['device']} "
+                  f"({r['env_steps_per_s']:.1f} env steps/s, {r['updates_per_s']:.1f} updates/s)")
+
+
+@app.command()
+def evaluate(
+    scenario: str = typer.Option("colorado_springs"),
+    backend: str = typer.Option("light", help="light | sumo"),
+    methods: str = typer.Option("hv_signalized,hv_unsignalized,fcfs,local_rl,narl"),
+    checkpoint: list[str] = typer.Option([], help="METHOD=PATH, e.g. narl=checkpoints/colorado_narl.pt"),
+    runs: int = 3,
+    duration: float = 1500.0,
+    measure_last: float = 1000.0,
+    rv_rate: float = 0.6,
+    out_dir: Path = typer.Option(Path("runs/evaluate")),
+):
+    """The paper's protocol: a results table (markdown) and PNG plots; resumable."""
+    from .agents.evaluate import EvalArgs, evaluate as run_eval
+
+    ckpts = {}
+    for item in checkpoint:
+        if "=" not in item:
+            _fail(f"--checkpoint takes METHOD=PATH, got {item!r}")
+        k, v = item.split("=", 1)
+        ckpts[k] = v
+    try:
+        args = EvalArgs(scenario=sc_name(scenario), backend=backend, methods=tuple(methods.split(",")),
+                        checkpoints=ckpts, runs=runs, duration=duration, measure_last=measure_last, rv_rate=rv_rate,
+                        out_dir=str(out_dir))
+        r = run_eval(args)
+    except (ValueError, FileNotFoundError) as exc:
+        _fail(str(exc))
+    console.print(r["table"])
+    console.print(f"results: {r['csv']}; plots and table in {r['out_dir']}")
+
+
 def main() -> None:
     app()
 

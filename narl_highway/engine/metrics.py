@@ -15,6 +15,8 @@ positions and speeds):
 """
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 from ..semantics import STOP
@@ -104,6 +106,11 @@ class MetricsRecorder:
 
     def summary(self) -> dict:
         """The fair-accounting figures of the run so far (see the module docstring)."""
+        with warnings.catch_warnings():  # intersections without traffic give NaN, on purpose
+            warnings.simplefilter("ignore", RuntimeWarning)
+            return self._summary()
+
+    def _summary(self) -> dict:
         e = self.e
         t0, t1 = self.window()
         p = self.passages()

@@ -1,0 +1,263 @@
+"""The paper's evaluation protocol: every method, 3 runs x 1,500 s, waiting measured over
+the last 1,000 s, 60 % RVs; a results table (mean +- std and % reduction against each
+baseline) beside the fair-accounting figures, and PNG plots.
+
+Methods: ``hv_signalized`` and ``hv_unsignalized`` (all HVs), ``fcfs`` and ``always_go``
+(rule-based RVs), ``local_rl`` and ``narl`` (trained checkpoints, greedy with the noisy
+layers' mean weights). Results are appended to ``results.csv`` one run at a time (written
+atomically), so an interrupted evaluation resumes where it stopped.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..fileio import atomic_write_bytes, atomic_write_text
+
+BASELINES = ("hv_signalized", "hv_unsignalized")
+RULES = ("fcfs", "always_go")
+POLICY_METHODS = {"local_rl": "local", "narl": "narl"}
+LABELS = {"hv_signalized": "HV-Signalized", "hv_unsignalized": "HV-Unsignalized", "fcfs": "FCFS (60% RV)",
+          "always_go": "Always-Go (60% RV)", "local_rl": "Local-RL", "narl": "NARL"}
+PAPER = {"hv_signalized": 10.60, "hv_unsignalized": 22.33, "local_rl": 3.52, "narl": 2.14}
+COLUMNS = ("mean_waiting", "queue_waiting", "passages", "arrived", "insertion_queue", "total_time_spent_h",
+           "conflicts_controlled", "collisions", "forced_commits", "max_rv_hold", "rv_share_spread")
+
+
+class PolicyController:
+    """A trained checkpoint as a batched policy for the env (``act_batch``)."""
+
+    def __init__(self, checkpoint: str | Path, device: str = "auto"):
+        from .rainbow import RainbowAgent
+
+        self.path = Path(checkpoint)
+        self.agent = RainbowAgent.load(self.path, device=device)
+        self.metadata = dict(self.agent.metadata)
+
+    def check_env(self, env) -> None:
+        """A clear error when the checkpoint was trained for another observation layout."""
+        want = {"obs_dim": int(env.obs_dim), "obs_type": env.config["observation"]["type"], "scenario": env.scenario.name}
+        for key, value in want.items():
+            if key in self.metadata and self.metadata[key] != value:
+                raise ValueError(f"checkpoint {self.path} was trained with {key}={self.metadata[key]!r}, "
+                                 f"but this environment has {key}={value!r}")
+
+    def act_batch(self, obs, info) -> np.ndarray:
+        mask = info["action_mask"]
+        n = int(mask.sum())
+        actions = np.full(len(mask), -1, np.int64)
+        if n:
+            actions[:n] = self.agent.act(obs[:n], deterministic=True)
+        return actions
+
+
+@dataclass
+class EvalArgs:
+    scenario: str = "colorado_springs"
+    backend: str = "light"
+    methods: tuple[str, ...] = ("hv_signalized", "hv_unsignalized", "fcfs", "local_rl", "narl")
+    checkpoints: dict[str, str] = field(default_factory=dict)  # method -> checkpoint path
+    runs: int = 3
+    duration: float = 1500.0  # s
+    measure_last: float = 1000.0  # s at the end of each run where waiting is measured
+    rv_rate: float = 0.6
+    out_dir: str = "runs/evaluate"
+    device: str = "auto"
+
+    def validate(self) -> None:
+        known = set(BASELINES) | set(RULES) | set(POLICY_METHODS)
+        for m in self.methods:
+            if m not in known:
+                raise ValueError(f"unknown method {m!r}; known: {sorted(known)}")
+            if m in POLICY_METHODS and m not in self.checkpoints:
+                raise ValueError(f"method {m!r} needs a checkpoint (--checkpoint {m}=PATH)")
+        for m, p in self.checkpoints.items():
+            if not Path(p).exists():
+                raise FileNotFoundError(f"checkpoint for {m!r} not found: {p}")
+        if not (0 < self.measure_last <= self.duration):
+            raise ValueError(f"measure_last must be in (0, duration], got {self.measure_last!r}")
+        if self.backend not in ("light", "sumo"):
+            raise ValueError(f"backend must be 'light' or 'sumo', got {self.backend!r}")
+
+
+def run_one(args: EvalArgs, method: str, seed: int) -> dict:
+    """One run of one method; returns the flat metrics row (plus per-intersection arrays)."""
+    warmup = args.duration - args.measure_last
+    if method in BASELINES or method in RULES:
+        from ..engine.controllers import make_controller
+        from ..simulation import make_engine
+
+        mode = {"hv_signalized": "signal", "hv_unsignalized": "priority"}.get(method, "rv")
+        rv = 0.0 if method in BASELINES else args.rv_rate
+        if args.backend == "sumo":
+            from ..validation.sumo_backend import make_sumo_engine
+
+            eng = make_sumo_engine(args.scenario, duration=args.duration, seed=seed, rv_rate=rv, junction_mode=mode,
+                                   measure_start=warmup)
+        else:
+            eng = make_engine(args.scenario, duration=args.duration, seed=seed, rv_rate=rv, junction_mode=mode,
+                              measure_start=warmup)
+        eng.run(make_controller(method) if method in RULES else None)
+        summary = eng.metrics.summary()
+        if hasattr(eng, "close"):
+            eng.close()
+    else:
+        from .train import make_env, TrainArgs
+
+        policy = PolicyController(args.checkpoints[method], device=args.device)
+        env = make_env(TrainArgs(scenario=args.scenario, backend=args.backend, policy=POLICY_METHODS[method],
+                                 rv_rate=args.rv_rate, duration=args.duration, seed=seed, env={"warmup": warmup}))
+        policy.check_env(env)
+        obs, info = env.reset(seed=seed)
+        done = False
+        while not done:
+            obs, _, terminated, truncated, info = env.step(policy.act_batch(obs, info))
+            done = terminated or truncated
+        summary = info["metrics"]
+        env.close()
+    row = {"method": method, "seed": seed, "backend": args.backend}
+    for key in COLUMNS:
+        row[key] = float(summary[key])
+    row["per_intersection_waiting"] = " ".join(f"{x:.3f}" for x in summary["per_intersection_waiting"])
+    row["per_intersection_rv_share"] = " ".join(f"{x:.4f}" for x in summary["per_intersection_rv_share"])
+    return row
+
+
+def evaluate(args: EvalArgs, progress: bool = True) -> dict:
+    from tqdm import tqdm
+
+    args.validate()
+    out = Path(args.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    csv_path = out / "results.csv"
+    rows = read_rows(csv_path)
+    done = {(r["method"], int(r["seed"]), r["backend"]) for r in rows}
+    todo = [(m, s) for m in args.methods for s in range(args.runs) if (m, s, args.backend) not in done]
+    for method, seed in tqdm(todo, desc="evaluate", disable=not progress):
+        rows.append(run_one(args, method, seed))
+        write_rows(csv_path, rows)  # after every run: an interruption loses at most the current one
+    rows = [r for r in rows if r["backend"] == args.backend and r["method"] in args.methods]
+    table = results_table(rows, args)
+    atomic_write_text(out / f"results_{args.backend}.md", table)
+    plot_per_intersection(rows, out / f"per_intersection_{args.backend}.png")
+    plot_rv_distribution(rows, out / f"rv_distribution_{args.backend}.png")
+    return {"table": table, "csv": str(csv_path), "out_dir": str(out)}
+
+
+# -- files ------------------------------------------------------------------------------
+def read_rows(path: Path) -> list[dict]:
+    if not path.exists():
+        return []
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    for r in rows:
+        for key in COLUMNS:
+            r[key] = float(r[key])
+    return rows
+
+
+def write_rows(path: Path, rows: list[dict]) -> None:
+    buf = io.StringIO()
+    fields = ["method", "seed", "backend", *COLUMNS, "per_intersection_waiting", "per_intersection_rv_share"]
+    w = csv.DictWriter(buf, fieldnames=fields)
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: r[k] for k in fields})
+    atomic_write_text(path, buf.getvalue())
+
+
+# -- table and plots --------------------------------------------------------------------
+def _stats(rows, method, key):
+    v = np.array([r[key] for r in rows if r["method"] == method], float)
+    return (float(np.nanmean(v)), float(np.nanstd(v))) if len(v) else (math.nan, math.nan)
+
+
+def results_table(rows: list[dict], args: EvalArgs) -> str:
+    methods = [m for m in args.methods if any(r["method"] == m for r in rows)]
+    lines = [f"Scenario `{args.scenario}`, backend `{args.backend}`, {args.runs} runs x {args.duration:g} s, "
+             f"waiting over the last {args.measure_last:g} s, RV rate {args.rv_rate:.0%} for RV methods.", "",
+             "| method | waiting s (mean ± std) | paper s | vs HV-Signalized | vs HV-Unsignalized | vs Local-RL "
+             "| passages | arrived | ins. queue | TTS veh-h | conflicts | collisions | forced | max hold s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    ref = {m: _stats(rows, m, "mean_waiting")[0] for m in ("hv_signalized", "hv_unsignalized", "local_rl")}
+
+    def red(x, base):
+        return "-" if not (math.isfinite(x) and math.isfinite(base) and base > 0) else f"{100 * (x - base) / base:+.1f} %"
+
+    for m in methods:
+        w, sd = _stats(rows, m, "mean_waiting")
+        cells = [LABELS[m], f"{w:.2f} ± {sd:.2f}", f"{PAPER[m]:.2f}" if m in PAPER else "-",
+                 red(w, ref["hv_signalized"]), red(w, ref["hv_unsignalized"]), red(w, ref["local_rl"])]
+        for key, fmt in (("passages", "{:.0f}"), ("arrived", "{:.0f}"), ("insertion_queue", "{:.0f}"),
+                         ("total_time_spent_h", "{:.1f}"), ("conflicts_controlled", "{:.0f}"), ("collisions", "{:.0f}"),
+                         ("forced_commits", "{:.0f}"), ("max_rv_hold", "{:.0f}")):
+            cells.append(fmt.format(_stats(rows, m, key)[0]))
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", "Fair accounting: a method whose waiting is lower but with fewer passages or arrivals, a longer "
+              "insertion queue or more total time spent has let fewer vehicles through; it is not an improvement."]
+    return "\n".join(lines) + "\n"
+
+
+def _per_int(rows, method, key):
+    arr = [np.array(r[key].split(), float) for r in rows if r["method"] == method and r[key]]
+    return np.nanmean(np.vstack(arr), axis=0) if arr else None
+
+
+def _save(fig, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", bbox_inches="tight", dpi=110)
+    plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def plot_per_intersection(rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    methods = sorted({r["method"] for r in rows}, key=list(LABELS).index)
+    data = {m: _per_int(rows, m, "per_intersection_waiting") for m in methods}
+    data = {m: d for m, d in data.items() if d is not None}
+    if not data:
+        return
+    n = len(next(iter(data.values())))
+    fig, ax = plt.subplots(figsize=(max(8, n * 0.7), 4.5))
+    width = 0.8 / len(data)
+    for i, (m, d) in enumerate(data.items()):
+        ax.bar(np.arange(n) + i * width, d, width, label=LABELS[m])
+    ax.set_xticks(np.arange(n) + 0.4 - width / 2, [str(i) for i in range(n)])
+    ax.set_xlabel("controlled intersection")
+    ax.set_ylabel("mean waiting per passage (s)")
+    ax.set_title("Waiting per intersection (mean over runs)")
+    ax.legend(fontsize=8)
+    _save(fig, path)
+
+
+def plot_rv_distribution(rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    methods = [m for m in sorted({r["method"] for r in rows}, key=list(LABELS).index) if m not in BASELINES]
+    data = {m: _per_int(rows, m, "per_intersection_rv_share") for m in methods}
+    data = {m: d for m, d in data.items() if d is not None and np.isfinite(d).any()}
+    if not data:
+        return
+    fig, ax = plt.subplots(figsize=(9, 4.5))
+    for m, d in data.items():
+        ax.plot(np.arange(len(d)), d, marker="o", label=f"{LABELS[m]} (spread {np.nanstd(d):.3f})")
+    ax.set_xlabel("controlled intersection")
+    ax.set_ylabel("RV share in control zones")
+    ax.set_title("RV distribution across intersections (time-averaged)")
+    ax.set_ylim(0, 1)
+    ax.legend(fontsize=8)
+    _save(fig, path)
