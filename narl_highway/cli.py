@@ -249,6 +249,9 @@ def train(
     checkpoint_every: int = 50,
     learning_starts: int = typer.Option(5000, help="transitions before the first update"),
     buffer_capacity: int = 1_000_000,
+    batch_size: int = 256,
+    train_frequency: int = typer.Option(1, help="decision steps per gradient update"),
+    target_update: int = typer.Option(2000, help="gradient updates between target-network syncs"),
 ):
     """Train one Rainbow DQN policy shared by all RVs; TensorBoard scalars under run_dir/tb."""
     from .agents.config import RainbowConfig
@@ -257,7 +260,8 @@ def train(
     rd = run_dir or Path("runs") / f"{scenario}-{policy}-s{seed}"
     try:
         cfg = RainbowConfig(env_steps_per_iteration=steps_per_iteration, learning_starts=learning_starts,
-                            buffer_capacity=buffer_capacity)
+                            buffer_capacity=buffer_capacity, batch_size=batch_size, train_frequency=train_frequency,
+                            target_update_period=target_update)
         args = TrainArgs(scenario=sc_name(scenario), backend=backend, policy=policy, rv_rate=rv_rate,
                          iterations=iterations, seed=seed, device=device, run_dir=str(rd), duration=duration,
                          checkpoint_every=checkpoint_every, resume=resume, env={"warmup": min(warmup, duration / 2)},

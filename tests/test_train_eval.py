@@ -1,0 +1,66 @@
+"""Training loop and evaluation protocol mechanics on a one-intersection grid."""
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from narl_highway.agents.config import RainbowConfig
+from narl_highway.agents.evaluate import EvalArgs, PolicyController, evaluate, read_rows
+from narl_highway.agents.train import TrainArgs, make_env, train
+
+TINY = dict(hidden_sizes=(32, 32, 32), buffer_capacity=5000, learning_starts=64, batch_size=16,
+            env_steps_per_iteration=40, target_update_period=50)
+
+
+def _args(tmp_path, policy="narl", iterations=2, **kw):
+    return TrainArgs(scenario="grid-1x1", policy=policy, iterations=iterations, run_dir=str(tmp_path / policy),
+                     duration=200.0, checkpoint_every=1, env={"warmup": 50.0}, rainbow=RainbowConfig(**TINY), **kw)
+
+
+def test_train_writes_checkpoint_and_resumes(tmp_path, one_torch_thread):
+    r = train(_args(tmp_path), progress=False)
+    assert r["updates"] > 0 and r["global_step"] == 80
+    state = json.loads((tmp_path / "narl" / "state.json").read_text())
+    assert state["iteration"] == 2
+    r2 = train(_args(tmp_path, iterations=3, resume=True), progress=False)
+    assert r2["global_step"] == 120  # continued from step 80
+    assert json.loads((tmp_path / "narl" / "state.json").read_text())["iteration"] == 3
+    assert list((tmp_path / "narl" / "tb").iterdir())
+
+
+def test_checkpoint_for_another_observation_layout_is_refused(tmp_path, one_torch_thread):
+    train(_args(tmp_path, policy="local", iterations=1), progress=False)
+    policy = PolicyController(tmp_path / "local" / "checkpoint.pt")
+    env = make_env(_args(tmp_path, policy="narl"))
+    with pytest.raises(ValueError, match="obs_dim|obs_type"):
+        policy.check_env(env)
+
+
+def test_cuda_without_gpu_is_a_clear_error(tmp_path):
+    import torch
+
+    if torch.cuda.is_available():
+        pytest.skip("a GPU is present")
+    with pytest.raises((RuntimeError, ValueError), match="(?i)cuda"):
+        train(_args(tmp_path, device="cuda"), progress=False)
+
+
+def test_evaluate_resumes_and_reports_fair_accounting(tmp_path, one_torch_thread):
+    train(_args(tmp_path, iterations=1), progress=False)
+    args = EvalArgs(scenario="grid-1x1", methods=("hv_signalized", "always_go", "narl"),
+                    checkpoints={"narl": str(tmp_path / "narl" / "checkpoint.pt")}, runs=2, duration=200.0,
+                    measure_last=150.0, out_dir=str(tmp_path / "eval"))
+    r = evaluate(args, progress=False)
+    rows = read_rows(tmp_path / "eval" / "results.csv")
+    assert len(rows) == 6
+    for col in ("passages", "arrived", "insertion_queue", "total_time_spent_h", "conflicts_controlled", "max_rv_hold"):
+        assert col in rows[0]
+    assert "HV-Signalized" in r["table"] and "NARL" in r["table"]
+    assert (tmp_path / "eval" / "per_intersection_light.png").exists()
+    assert (tmp_path / "eval" / "rv_distribution_light.png").exists()
+    before = (tmp_path / "eval" / "results.csv").read_text()
+    evaluate(args, progress=False)  # everything done: nothing re-run
+    assert (tmp_path / "eval" / "results.csv").read_text() == before
+    with pytest.raises(ValueError, match="needs a checkpoint"):
+        EvalArgs(methods=("local_rl",)).validate()
