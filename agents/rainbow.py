@@ -227,10 +227,16 @@ class RainbowAgent:
         return metrics
 
     # ----------------------------------------------------------------------------------
-    def save(self, path: str | os.PathLike, metadata: Mapping[str, Any] | None = None) -> Path:
+    def save(self, path: str | os.PathLike, metadata: Mapping[str, Any] | None = None, policy_only: bool = False,
+             half: bool = False) -> Path:
         """Atomically write a checkpoint (temp file in the same directory, fsync,
         os.replace). ``metadata``: plain data, e.g. the observation layout and the
-        scenario name, checked again by ``load``."""
+        scenario name, checked again by ``load``.
+
+        ``policy_only``: only the online network (no target, optimizer or noise state):
+        enough to act and evaluate, a quarter of the size, for shipping trained
+        policies; ``half`` stores its weights as float16 (loaded back as float32).
+        A policy-only file cannot resume training."""
         meta = dict(metadata or {})
         _check_metadata(meta)
         payload = {
@@ -247,6 +253,10 @@ class RainbowAgent:
             "noise_generator": self.noise_generator.get_state(),
             "noise_generator_device": self.device.type,
         }
+        if policy_only:
+            online = {k: (v.half() if half and v.is_floating_point() else v) for k, v in payload["online"].items()}
+            payload = {k: payload[k] for k in ("format", "config", "obs_dim", "n_actions", "seed", "metadata")}
+            payload.update(online=online, policy_only=True)
         buf = io.BytesIO()
         torch.save(payload, buf)
         path = atomic_write_bytes(path, buf.getvalue())
@@ -278,7 +288,9 @@ class RainbowAgent:
         if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
             got = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
             raise CheckpointCorruptError(f"{path}: not a {CHECKPOINT_FORMAT} checkpoint (format {got!r})")
-        missing = [k for k in _REQUIRED_KEYS if k not in payload]
+        policy_only = bool(payload.get("policy_only", False))
+        required = _REQUIRED_KEYS if not policy_only else ("format", "config", "obs_dim", "n_actions", "metadata", "online")
+        missing = [k for k in required if k not in payload]
         if missing:
             raise CheckpointCorruptError(f"{path}: checkpoint lacks {missing}")
 
@@ -307,9 +319,13 @@ class RainbowAgent:
             raise CheckpointCorruptError(f"{path}: invalid config in checkpoint: {e}") from e
         agent = cls(obs_dim, n_actions, cfg, seed=int(payload.get("seed", cfg.seed)))
         try:
-            agent.online.load_state_dict(payload["online"])
-            agent.target.load_state_dict(payload["target"])
-            agent.optimizer.load_state_dict(payload["optimizer"])
+            online = {k: (v.float() if v.is_floating_point() else v) for k, v in payload["online"].items()}
+            agent.online.load_state_dict(online)
+            if policy_only:
+                agent.sync_target()
+            else:
+                agent.target.load_state_dict(payload["target"])
+                agent.optimizer.load_state_dict(payload["optimizer"])
         except (RuntimeError, KeyError, ValueError) as e:
             raise CheckpointCorruptError(f"{path}: state dicts do not fit the network: {e}") from e
         agent.num_updates = int(payload.get("num_updates", 0))

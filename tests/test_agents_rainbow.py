@@ -220,3 +220,14 @@ def test_learn_matches_direct_double_q_c51_computation():
     metrics, pr = agent.learn(batch)
     assert metrics["loss"] == pytest.approx(float(loss), rel=1e-5)
     np.testing.assert_allclose(pr, kl.clamp_min(0).numpy(), rtol=1e-4, atol=1e-6)
+
+
+def test_policy_only_half_checkpoint_acts_like_the_full_one(tmp_path, one_torch_thread):
+    agent = RainbowAgent(6, 2, SMALL, seed=3)
+    obs = torch.rand(32, 6).numpy()
+    full = agent.save(tmp_path / "full.pt", {"scenario": "x"})
+    slim = agent.save(tmp_path / "slim.pt", {"scenario": "x"}, policy_only=True, half=True)
+    assert slim.stat().st_size < full.stat().st_size / 3
+    a = RainbowAgent.load(full).act(obs, deterministic=True)
+    b = RainbowAgent.load(slim, expected_metadata={"scenario": "x"}).act(obs, deterministic=True)
+    assert (a == b).mean() > 0.95  # float16 weights may flip a near-tie
