@@ -1,7 +1,9 @@
 """Validation against SUMO: the libsumo layer (process isolation, SUMO command line,
-departure replay, benchmark) that the SUMO backend and the cross-check scripts build on.
+departure replay, benchmark), the SUMO backend and the cross-check scripts built on it.
 
 Modules: :mod:`.isolation` (spawned-process runner), :mod:`.sumo_runtime` (finding SUMO,
 its command line), :mod:`.replay` (replaying a departure list), :mod:`.bench_sumo`
-(Colorado stepping benchmark). Nothing here imports libsumo at package import time.
+(Colorado stepping benchmark), :mod:`.sumo_backend` (:class:`~.sumo_backend.SumoEngine`,
+the engine's interface on libsumo), :mod:`.bench_sumo_backend` (its stepping speed
+against a plain replay). Nothing here imports libsumo at package import time.
 """
