@@ -13,7 +13,7 @@ class EngineConfig:
     junction_mode: str = "signal"  # signal | priority | rv, for the controlled intersections
     control_zone_length: float = DEFAULT_CONTROL_ZONE_LENGTH  # m before each controlled stop line
     waiting_speed: float = WAITING_SPEED_THRESHOLD  # m/s
-    gap_acceptance: float = 2.5  # s: a yielding vehicle enters only if priority foes arrive later than this after it
+    gap_acceptance: float = 2.5  # s: a yielding vehicle enters only if priority foes arrive at least this long after it has cleared the crossing point
     approach_horizon: float = 100.0  # m: vehicles farther from a link are not counted as approaching it
     depart_speed: float = 0.0  # m/s at insertion (SUMO's default departSpeed=0)
     stop_line_margin: float = 0.3  # m: vehicles halt this far before a stop line

@@ -24,8 +24,8 @@ from ..network.routes import CompiledRoutes
 from ..semantics import GO, STOP
 from .config import EngineConfig
 from .idm import csr_expand, idm_acceleration
-from .kernels import (insert_vehicles, junction_blocked, lane_rear_space, link_min_rear, lookahead, tl_phases,
-                      transitions)
+from .kernels import (entry_conflicts, insert_vehicles, junction_blocked, lane_rear_space, link_min_rear, lookahead,
+                      tl_phases, transitions)
 from .metrics import MetricsRecorder
 
 PENDING, ACTIVE, ARRIVED = 0, 1, 2
@@ -300,7 +300,8 @@ class Engine:
         return junction_blocked(
             veh, link, d_line, exit_to, sig, self.speed, self.accel, self.decel, self.emergency, self.length,
             self.min_gap, self.is_rv, self.rv_cmd, self.committed, self._link_ctrl, lane_rear, lane_rear_speed,
-            min_rear, g.foe_ptr, g.foe_link, g.foe_yield, g.foe_cross_other, g.foe_reverse, g.n_links, self.dt,
+            min_rear, g.foe_ptr, g.foe_link, g.foe_yield, g.foe_cross_self, g.foe_cross_other, g.foe_reverse,
+            g.n_links, self.dt,
             c.gap_acceptance, c.approach_horizon, c.keep_clear, self._rv_mode)
 
     def _signal_state(self, tl: np.ndarray, tl_index: np.ndarray) -> np.ndarray:
@@ -331,17 +332,9 @@ class Engine:
     def _on_junction_entry(self, veh: np.ndarray, link: np.ndarray) -> None:
         """Conflicts, passages and RV release for vehicles that entered a junction link."""
         g = self.graph
-        act = self.active
-        inside = act[g.lane_internal[self.lane[act]]]
-        # rearmost rear per link, excluding nothing: an entrant is on its own link, never a foe of itself
-        link_min_rear = np.full(g.n_links, _INF)
-        if len(inside):
-            il = self.lane[inside]
-            np.minimum.at(link_min_rear, g.lane_link[il], g.lane_link_offset[il] + self.pos[inside] - self.length[inside])
-        owner, rows = csr_expand(g.foe_ptr, link)
-        hit = link_min_rear[g.foe_link[rows]] < g.foe_cross_other[rows]
-        conflict = np.zeros(len(veh), bool)
-        np.logical_or.at(conflict, owner, hit)
+        conflict = entry_conflicts(veh, link, self.active, self.lane, self.pos, self.speed, self.length, g.lane_internal,
+                                   g.lane_link, g.lane_link_offset, g.foe_ptr, g.foe_link, g.foe_cross_other, g.n_links,
+                                   self.config.waiting_speed)
         junction = g.link_junction[link]
         ctrl = self._link_ctrl[link]
         rv_go = self.is_rv[veh] & (self.rv_cmd[veh] == GO) | self.committed[veh]

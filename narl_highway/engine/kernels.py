@@ -224,13 +224,15 @@ def tl_phases(time, tl_offset, tl_phase_ptr, phase_duration):
 @njit(cache=True)
 def junction_blocked(veh, link, d_line, exit_to, sig, speed, accel, decel, emergency, length, min_gap, is_rv, rv_cmd,
                      committed, link_ctrl, lane_rear, lane_rear_speed, min_rear, foe_ptr, foe_link, foe_yield,
-                     foe_cross_other, foe_reverse, n_links, dt, gap_acceptance, approach_horizon, keep_clear, rv_mode):
+                     foe_cross_self, foe_cross_other, foe_reverse, n_links, dt, gap_acceptance, approach_horizon, keep_clear, rv_mode):
     """Must each front vehicle ``veh`` halt at its line instead of entering ``link``?
 
     Rules (DESIGN.md section 3): a red signal, or yellow when it can still stop, halts it;
     a major green lets it go unless a foe inside the junction has not cleared the crossing
     point; otherwise (minor green, stop sign, no signal: ``sig`` < 0 or the minor codes)
-    it also yields to priority foes arriving within ``gap_acceptance`` s of it. The exit
+    it also yields to a priority foe that arrives at its line less than ``gap_acceptance``
+    s after this vehicle, accelerating from its speed, has cleared the crossing point (SUMO's
+    minor-link time gap, ``jmTimegapMinor``, is 1 s). The exit
     lane must have room (keep clear). In rv mode an RV's Go overrides all of this, a Stop
     halts it unless it cannot stop comfortably (a forced commit). A vehicle that cannot
     stop even at emergency deceleration goes on. Of two vehicles about to enter foe links
@@ -259,8 +261,12 @@ def junction_blocked(veh, link, d_line, exit_to, sig, speed, accel, decel, emerg
             f = foe_link[r]
             if min_rear[f] < foe_cross_other[r]:
                 occ = True
-            if foe_yield[r] and link_eta[f] < eta[i] + gap_acceptance:
-                yld = True
+            if foe_yield[r]:
+                # time to reach and clear the crossing point, accelerating from v
+                dist = d_line[i] + foe_cross_self[r] + length[x]
+                t_clear = (-v + np.sqrt(v * v + 2.0 * accel[x] * dist)) / accel[x]
+                if link_eta[f] < t_clear + gap_acceptance:
+                    yld = True
         b = occ or yld
         s = sig[i]
         if s >= 0:
@@ -315,3 +321,41 @@ def junction_blocked(veh, link, d_line, exit_to, sig, speed, accel, decel, emerg
         if lose[i] and not hopeless[i]:
             blocked[i] = True
     return blocked, forced
+
+
+@njit(cache=True)
+def entry_conflicts(veh, link, act, lane, pos, speed, length, lane_internal, lane_link, lane_link_offset, foe_ptr,
+                    foe_link, foe_cross_other, n_links, waiting_speed):
+    """For vehicles that just entered ``link``: is a vehicle on a foe link inside the
+    junction and short of clearing the crossing point, and a threat there (moving, or
+    already over the point)? A foe standing still before the crossing point (a left turn
+    waiting inside the junction, as in SUMO) yields and is not a conflict."""
+    count = np.zeros(n_links + 1, np.int64)
+    for i in range(act.shape[0]):
+        ln = lane[act[i]]
+        if ln >= 0 and lane_internal[ln]:
+            count[lane_link[ln] + 1] += 1
+    ptr = np.cumsum(count)
+    fill = ptr[:-1].copy()
+    members = np.empty(ptr[-1], np.int64)
+    for i in range(act.shape[0]):
+        v = act[i]
+        ln = lane[v]
+        if ln >= 0 and lane_internal[ln]:
+            members[fill[lane_link[ln]]] = v
+            fill[lane_link[ln]] += 1
+    out = np.zeros(veh.shape[0], np.bool_)
+    for e in range(veh.shape[0]):
+        lk = link[e]
+        for r in range(foe_ptr[lk], foe_ptr[lk + 1]):
+            f = foe_link[r]
+            cross = foe_cross_other[r]
+            for m in range(ptr[f], ptr[f + 1]):
+                o = members[m]
+                front = lane_link_offset[lane[o]] + pos[o]
+                if front - length[o] < cross and (front >= cross - 0.5 or speed[o] >= waiting_speed):
+                    out[e] = True
+                    break
+            if out[e]:
+                break
+    return out
