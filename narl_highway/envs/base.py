@@ -221,9 +221,6 @@ class NarlEnv(gym.Env):
         from ..engine.config import EngineConfig
 
         c = self.config
-        if c["backend"] == "sumo":
-            raise NotImplementedError("backend 'sumo' is not available yet: the libsumo backend arrives with the "
-                                      "validation issue, behind the same interface; use backend='light'")
         self.scenario = resolve_scenario(self._scenario_source())
         self.junction_mode = JUNCTION_MODES[c["junction_mode"]]
         self._rv_mode = self.junction_mode == "rv"
@@ -291,8 +288,19 @@ class NarlEnv(gym.Env):
         if departures is None:
             departures = make_departures(self.scenario, float(c["duration"]), self.episode_seed, float(c["rv_rate"]),
                                          float(c["demand_scale"]))
-        self.engine = Engine(self.graph, self.inter, self.routes, departures, self._engine_config,
-                             duration=float(c["duration"]))
+        if c["backend"] == "sumo":
+            # libsumo runs one simulation per process: close the previous episode's first
+            from ..validation.sumo_backend import SumoEngine
+
+            if self.engine is not None and hasattr(self.engine, "close"):
+                self.engine.close()
+            variant = self._engine_config.net_variant
+            self.engine = SumoEngine(self.graph, self.inter, self.routes, departures, self._engine_config,
+                                     duration=float(c["duration"]), net_path=self.scenario.net_path(variant),
+                                     seed=self.episode_seed)
+        else:
+            self.engine = Engine(self.graph, self.inter, self.routes, departures, self._engine_config,
+                                 duration=float(c["duration"]))
         n = len(departures)
         self._has_rvs = bool(self.engine.is_rv.any())  # without RVs there is nothing to skip to
         self._req_cache = (-1, None)
@@ -582,3 +590,5 @@ class NarlEnv(gym.Env):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+        if self.engine is not None and hasattr(self.engine, "close"):  # the SUMO backend holds libsumo
+            self.engine.close()
