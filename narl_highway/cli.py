@@ -306,6 +306,74 @@ def evaluate(
     console.print(f"results: {r['csv']}; plots and table in {r['out_dir']}")
 
 
+@app.command()
+def validate(
+    scenario: Optional[str] = typer.Option(None, help="default colorado_springs (--quick: grid-2x2)"),
+    seeds: Optional[str] = typer.Option(None, help="comma-separated seeds (default 0,1,2; --quick: 0)"),
+    scales: Optional[str] = typer.Option(None, help="comma-separated demand scales (default 0.5,0.75,1.0,1.25; --quick: 0.5,1.0)"),
+    controllers: Optional[str] = typer.Option(None, help="comma-separated, from hv_signalized,hv_unsignalized,fcfs,always_go "
+                                              "(default all four; --quick: hv_signalized,fcfs)"),
+    checkpoint: list[str] = typer.Option([], help="METHOD=PATH: also validate a trained policy, e.g. narl=runs/x/checkpoint.pt"),
+    duration: Optional[float] = typer.Option(None, help="simulated s per run (default 1500; --quick: 300)"),
+    measure_last: Optional[float] = typer.Option(None, help="s at the end of each run that are measured (default 1000; --quick: 200)"),
+    rv_rate: float = typer.Option(0.6, help="RV share of the RV controllers"),
+    out_dir: Optional[Path] = typer.Option(None, help="default runs/validate (--quick: runs/validate-quick)"),
+    workers: int = typer.Option(1, help="SUMO processes at a time (one simulation per process)"),
+    timeout: float = typer.Option(3600.0, help="s per SUMO run before it is killed and recorded as failed"),
+    quick: bool = typer.Option(False, "--quick", help="reduced variant for CI (grid-2x2, 300 s, 1 seed, 2 scales, 2 controllers)"),
+):
+    """Replay the same demand on the light engine and on SUMO; CSV, report.md and plots with agreement metrics; resumable."""
+    from .validation.crosscheck import preflight, resolve_args, run_validation
+    from .validation.sumo_runtime import SumoUnavailableError
+
+    def floats(text, what):
+        try:
+            return [float(x) for x in text.split(",") if x.strip()] if text is not None else None
+        except ValueError:
+            _fail(f"--{what} takes comma-separated numbers, got {text!r}")
+
+    ckpts = {}
+    for item in checkpoint:
+        if "=" not in item:
+            _fail(f"--checkpoint takes METHOD=PATH, got {item!r}")
+        k, v = item.split("=", 1)
+        ckpts[k.strip()] = v
+    seed_list = floats(seeds, "seeds")
+    if seed_list is not None and any(s != int(s) for s in seed_list):
+        _fail(f"--seeds takes comma-separated integers, got {seeds!r}")
+    try:
+        args = resolve_args(quick, scenario=scenario, seeds=None if seed_list is None else [int(s) for s in seed_list],
+                            scales=floats(scales, "scales"),
+                            controllers=None if controllers is None else [c.strip() for c in controllers.split(",") if c.strip()],
+                            checkpoints=ckpts, duration=duration, measure_last=measure_last, rv_rate=rv_rate,
+                            out_dir=None if out_dir is None else str(out_dir), workers=workers, timeout=timeout)
+        sc_name(args.scenario)  # a clear error for an unknown scenario before any work
+        version = preflight(args)  # SUMO present, arguments and checkpoints fit: before any run
+    except SumoUnavailableError as exc:
+        _fail(f"SUMO is needed for validate: {exc}")
+    except (ValueError, FileNotFoundError, RuntimeError) as exc:
+        _fail(str(exc))
+    n = len(args.points())
+    console.print(f"validate {args.scenario}: {len(args.methods)} controllers x {len(args.scales)} scales x "
+                  f"{len(args.seeds)} seeds x 2 backends = {n} runs, {args.duration:g} s each (SUMO {version}); "
+                  f"results in {args.out_dir}")
+    r = run_validation(args, check=False)
+    console.print(f"{r['executed']} runs made now ({n - r['executed'] - len(r['missing'])} finished before), "
+                  f"{len(r['failed'])} failed now")
+    for label, err in r["failed"]:
+        console.print(f"  [red]failed[/] {label}: {err[:300]}")
+    if not r["complete"]:
+        _fail(f"INCOMPLETE: {len(r['missing'])} of {n} runs missing; {r['report']} is marked INCOMPLETE "
+              "(rerun the same command to retry them)")
+    t = r["agreement"]["targets"]
+    ag = r["agreement"]
+    console.print(f"Spearman (waiting) {ag['spearman']['mean_waiting']:.3f}, Pearson per intersection "
+                  f"{ag['pearson_per_intersection']:.3f}, throughput ratio {ag['throughput_ratio']:.3f}, "
+                  f"wall-clock ratio light/SUMO {ag['wall_ratio']:.3f}")
+    console.print("targets: " + ", ".join(f"{k} {'holds' if v else 'MISSED'}" for k, v in t.items()))
+    console.print(f"report {r['report']}; plots {', '.join(r['plots'])}; results {r['csv']}")
+
+
 def main() -> None:
     app()
 

@@ -72,9 +72,9 @@ def test_bad_config_is_a_clear_error(cross, over, match):
         make(cross, **over)
 
 
-def test_sumo_backend_is_reserved(cross):
-    with pytest.raises(NotImplementedError, match="sumo"):
-        make(cross, backend="sumo")
+def test_unknown_backend_is_an_error(cross):
+    with pytest.raises(ConfigError, match="backend"):
+        make(cross, backend="vissim")
 
 
 def test_rv_mode_needs_controlled_intersections(tmp_path):

@@ -34,7 +34,7 @@ import signal
 import tempfile
 import time
 import traceback
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Callable, Mapping, Sequence
 
 __all__ = ["SumoRunError", "IsolatedResult", "run_isolated", "run_isolated_many", "invoke"]

@@ -64,7 +64,7 @@ import math
 import os
 import tempfile
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -751,16 +751,10 @@ def make_sumo_engine(scenario, departures: Departures | None = None, config: Eng
     """A :class:`SumoEngine` like :func:`narl_highway.simulation.make_engine` builds an engine:
     the net variant that matches the junction mode, the same departures for the same
     ``seed``. ``sumo_seed`` (default ``seed``) is SUMO's ``--seed``."""
-    from narl_highway.scenario import load_scenario
-    from narl_highway.simulation import make_departures
+    from narl_highway.simulation import prepare_run
 
-    if isinstance(scenario, str):
-        scenario = load_scenario(scenario)
-    config = replace(config or EngineConfig(), **config_overrides)
-    config.validate()
-    if departures is None:
-        departures = make_departures(scenario, duration, seed, rv_rate, demand_scale)
-    v = config.net_variant
+    scenario, departures, config, v = prepare_run(scenario, departures, config, duration, seed, rv_rate, demand_scale,
+                                                  **config_overrides)
     return SumoEngine(scenario.lane_graph(v), scenario.intersections(v), scenario.routes(v), departures, config,
                       duration=departures.duration, net_path=scenario.net_path(v),
                       seed=seed if sumo_seed is None else sumo_seed, use_traci=use_traci,

@@ -133,13 +133,12 @@ class Engine:
             raise EngineError(f"the run is finished (t = {self.time:g} s of {self.duration:g} s); reset to run again")
         if vehicles is not None:
             self._apply_commands(vehicles, actions)
-        c, g, dt = self.config, self.graph, self.dt
+        self.last_entries = _empty_entries()  # before _insert: the SUMO backend steps SUMO there
         self._insert()
         act = self.active
-        self.last_entries = _empty_entries()
         if len(act):
             self._advance(act)
-        self.time = (self.step_index + 1) * dt
+        self.time = (self.step_index + 1) * self.dt
         self.step_index += 1
         act = self.active
         self.metrics.record_step(act)
@@ -212,7 +211,6 @@ class Engine:
     def _advance(self, act: np.ndarray) -> None:
         g, c, dt = self.graph, self.config, self.dt
         lane, pos, v = self.lane[act], self.pos[act], self.speed[act]
-        length = self.length[act]
         # --- leaders on the same lane --------------------------------------------------
         order = np.lexsort((pos, lane))
         s_act, s_lane, s_pos = act[order], lane[order], pos[order]

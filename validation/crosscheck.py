@@ -1,0 +1,778 @@
+"""``narl validate``: replay the same demand on both backends and report whether they agree.
+
+For every (controller, demand scale, seed) the same realized departure list (one seed
+draws it: :func:`narl_highway.simulation.make_departures`) runs once on the lightweight
+engine and once on libsumo, with the same step length, duration and measurement window
+(DESIGN.md sections 3 and 7; issue 5 items 4 and 5).
+
+- Controllers: ``hv_signalized`` (all HVs, signals), ``hv_unsignalized`` (all HVs,
+  priority rules on the traffic-lights-discarded net), ``fcfs`` and ``always_go`` (rule
+  RVs at ``rv_rate``), and any trained checkpoint (``checkpoints={"narl": PATH}``), which
+  runs through the gym environment (``backend="light"`` / ``"sumo"``) exactly as
+  :mod:`narl_highway.agents.evaluate` does, greedy.
+- Light runs are made in this process; every SUMO run is a fresh *spawned* process
+  (:func:`.isolation.run_isolated_many`; libsumo holds one simulation per process). A run
+  that raises, crashes or times out is recorded as ``failed`` for its point, with the
+  error; the other points go on.
+- Results are written to ``<out_dir>/results.csv`` after every run (atomically). A rerun
+  with the same settings skips the points that are done and retries the failed ones. A
+  row belongs to a run's settings through its scenario, duration, measurement window,
+  RV rate and checkpoint path, so different settings can share a folder without mixing.
+- The report (``report.md``, ``waiting.png``, ``per_intersection.png``) is written from
+  the rows of the requested points. If any point is missing it is titled INCOMPLETE,
+  lists the missing points with their errors, and evaluates no target.
+
+Agreement metrics (on the per (controller, scale) means over seeds; :func:`agreement`):
+Spearman correlation of light vs SUMO over all points (waiting, and the fair-accounting
+figures: passages, arrivals, total time spent), Kendall tau of the controller ranking at
+each scale, the ratio light/SUMO per point, the Pearson r of per-intersection waiting
+pooled over points, the throughput ratio (arrivals light/SUMO) and the wall-clock ratio
+of the two backends (seconds in ``run`` only: the SUMO figure includes mirroring SUMO's
+state into the shared arrays, not the process start). Targets (issue 5): the same
+controller ranking at every scale, Spearman >= 0.9 on waiting, and every HV-only point
+within a factor 1.5.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import math
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Callable, Iterable, Sequence
+
+import numpy as np
+
+from narl_highway.fileio import atomic_write_bytes, atomic_write_text
+
+__all__ = ["ValidateArgs", "QUICK", "RULE_CONTROLLERS", "HV_ONLY", "resolve_args", "preflight", "run_point",
+           "run_validation", "aggregate", "agreement", "spearman", "kendall", "pearson", "write_report",
+           "read_rows", "write_rows", "LABELS"]
+
+#: controller -> (junction mode, uses the RV rate, rule controller name or None)
+RULE_CONTROLLERS = {
+    "hv_signalized": ("signal", False, None),
+    "hv_unsignalized": ("priority", False, None),
+    "fcfs": ("rv", True, "fcfs"),
+    "always_go": ("rv", True, "always_go"),
+}
+HV_ONLY = ("hv_signalized", "hv_unsignalized")
+LABELS = {"hv_signalized": "HV-Signalized", "hv_unsignalized": "HV-Unsignalized", "fcfs": "FCFS",
+          "always_go": "Always-Go", "local_rl": "Local-RL", "narl": "NARL"}
+BACKENDS = ("light", "sumo")
+
+#: The reduced variant for CI (``--quick``): same code path, small grid, short runs.
+QUICK = dict(scenario="grid-2x2", seeds=(0,), scales=(0.5, 1.0), controllers=("hv_signalized", "fcfs"),
+             duration=300.0, measure_last=200.0, out_dir="runs/validate-quick")
+FULL = dict(scenario="colorado_springs", seeds=(0, 1, 2), scales=(0.5, 0.75, 1.0, 1.25),
+            controllers=tuple(RULE_CONTROLLERS), duration=1500.0, measure_last=1000.0, out_dir="runs/validate")
+
+#: Agreement targets of issue 5.
+SPEARMAN_TARGET = 0.9
+HV_FACTOR_TARGET = 1.5
+
+# -- CSV layout ----------------------------------------------------------------------------
+KEY_COLUMNS = ("scenario", "duration", "measure_last", "rv_rate", "controller", "checkpoint", "scale", "seed", "backend")
+METRIC_COLUMNS = ("mean_waiting", "mean_waiting_hv", "mean_waiting_rv", "queue_waiting", "passages", "departures",
+                  "inserted", "arrived", "arrived_in_window", "insertion_queue", "total_time_spent_h",
+                  "vehicle_hours_in_network", "insertion_delay_h", "mean_travel_time", "conflicts",
+                  "conflicts_controlled", "rv_conflicts", "collisions", "forced_commits", "max_rv_hold",
+                  "rv_share_spread", "vehicle_updates", "teleports", "sumo_collisions", "stop_refusals")
+RUN_COLUMNS = ("status", "error", "sumo_version", "wall_s", "wall_total_s", "finished_at")
+ARRAY_COLUMNS = ("per_intersection_waiting", "per_intersection_passages")
+COLUMNS = KEY_COLUMNS + RUN_COLUMNS + METRIC_COLUMNS + ARRAY_COLUMNS
+_FLOAT_KEYS = ("duration", "measure_last", "rv_rate", "scale")
+_FLOAT_COLUMNS = set(METRIC_COLUMNS) | {"wall_s", "wall_total_s"}
+#: Metrics compared between the backends in the agreement table: key, label, format.
+AGREEMENT_METRICS = (("mean_waiting", "waiting per passage (s)", "{:.2f}"), ("passages", "passages", "{:.0f}"),
+                     ("arrived", "arrivals", "{:.0f}"), ("total_time_spent_h", "total time spent (veh-h)", "{:.1f}"))
+
+
+@dataclass
+class ValidateArgs:
+    scenario: str = FULL["scenario"]
+    seeds: tuple[int, ...] = FULL["seeds"]
+    scales: tuple[float, ...] = FULL["scales"]
+    controllers: tuple[str, ...] = FULL["controllers"]
+    checkpoints: dict[str, str] = field(default_factory=dict)  # method name -> checkpoint path (a controller each)
+    duration: float = FULL["duration"]  # s simulated per run
+    measure_last: float = FULL["measure_last"]  # s at the end of each run where the metrics are measured
+    rv_rate: float = 0.6  # RV share for the RV controllers (HV-only controllers: 0)
+    out_dir: str = FULL["out_dir"]
+    workers: int = 1  # SUMO processes at a time
+    timeout: float | None = 3600.0  # s per SUMO run, then it is killed and recorded as failed
+    device: str = "cpu"  # torch device for checkpoint policies
+
+    @property
+    def methods(self) -> tuple[str, ...]:
+        """The controllers, then the checkpoint policies (in the order given)."""
+        return tuple(self.controllers) + tuple(m for m in self.checkpoints if m not in self.controllers)
+
+    @property
+    def measure_start(self) -> float:
+        return float(self.duration) - float(self.measure_last)
+
+    def validate(self) -> None:
+        for c in self.controllers:
+            if c not in RULE_CONTROLLERS:
+                hint = " (trained policies are passed as --checkpoint METHOD=PATH)" if c in ("narl", "local_rl") else ""
+                raise ValueError(f"unknown controller {c!r}; known: {', '.join(RULE_CONTROLLERS)}{hint}")
+        for m, p in self.checkpoints.items():
+            if m in RULE_CONTROLLERS:
+                raise ValueError(f"checkpoint name {m!r} is a rule controller's; name the policy otherwise (e.g. narl)")
+            if not m or "," in m:
+                raise ValueError(f"bad checkpoint name {m!r}")
+            if not Path(p).is_file():
+                raise FileNotFoundError(f"checkpoint for {m!r} not found: {p}")
+        if not self.methods:
+            raise ValueError("no controllers to validate")
+        if len(set(self.controllers)) != len(self.controllers):
+            raise ValueError(f"controllers listed twice: {self.controllers}")
+        if not self.seeds:
+            raise ValueError("no seeds")
+        if any(int(s) < 0 for s in self.seeds) or len(set(self.seeds)) != len(self.seeds):
+            raise ValueError(f"seeds must be distinct non-negative integers, got {self.seeds}")
+        if not self.scales:
+            raise ValueError("no demand scales")
+        if any(not (math.isfinite(s) and s > 0) for s in self.scales) or len(set(self.scales)) != len(self.scales):
+            raise ValueError(f"demand scales must be distinct positive numbers, got {self.scales}")
+        if not (math.isfinite(self.duration) and self.duration > 0):
+            raise ValueError(f"duration must be a positive number of seconds, got {self.duration!r}")
+        if not (0 < self.measure_last <= self.duration):
+            raise ValueError(f"measure_last must be in (0, duration = {self.duration:g}], got {self.measure_last!r}")
+        if not (0.0 <= self.rv_rate <= 1.0):
+            raise ValueError(f"rv_rate must be in [0, 1], got {self.rv_rate!r}")
+        if int(self.workers) < 1:
+            raise ValueError(f"workers must be >= 1, got {self.workers!r}")
+        if self.timeout is not None and not (self.timeout > 0):
+            raise ValueError(f"timeout must be a positive number of seconds, got {self.timeout!r}")
+
+    def points(self) -> list[tuple[str, float, int, str]]:
+        """Every requested (controller, scale, seed, backend)."""
+        return [(m, float(sc), int(s), b) for m in self.methods for sc in self.scales for s in self.seeds for b in BACKENDS]
+
+    def key(self, controller: str, scale: float, seed: int, backend: str) -> tuple:
+        return (self.scenario, float(self.duration), float(self.measure_last), float(self.rv_rate), controller,
+                self.checkpoints.get(controller, ""), float(scale), int(seed), backend)
+
+
+def resolve_args(quick: bool = False, **given: Any) -> ValidateArgs:
+    """Arguments from the full defaults (or ``QUICK``), overridden by every given value that is not None."""
+    base = dict(QUICK if quick else FULL)
+    base.update({k: v for k, v in given.items() if v is not None})
+    for k in ("seeds", "scales", "controllers"):
+        base[k] = tuple(base[k])
+    base["seeds"] = tuple(int(s) for s in base["seeds"])
+    base["scales"] = tuple(float(s) for s in base["scales"])
+    if "checkpoints" in base:
+        base["checkpoints"] = dict(base["checkpoints"])
+    return ValidateArgs(**base)
+
+
+# ================================================================================ one run
+def _flat(summary: dict) -> dict:
+    out = {k: float(summary[k]) if summary.get(k) is not None else math.nan for k in METRIC_COLUMNS if k in summary}
+    out["per_intersection_waiting"] = " ".join(f"{x:.3f}" for x in np.asarray(summary["per_intersection_waiting"], float))
+    out["per_intersection_passages"] = " ".join(str(int(x)) for x in np.asarray(summary["per_intersection_passages"]))
+    out["sumo_version"] = str(summary.get("sumo_version") or "")
+    return out
+
+
+def run_point(scenario: str, controller: str, backend: str, seed: int, scale: float, duration: float,
+              measure_start: float, rv_rate: float, checkpoint: str | None = None, device: str = "cpu") -> dict:
+    """One run; returns the flat metrics (``METRIC_COLUMNS``, per-intersection arrays as
+    text), ``sumo_version`` and ``wall_s`` (seconds in the run loop) / ``wall_total_s``
+    (build + run + close). Module-level, so it runs in a spawned process for SUMO."""
+    t_total = time.perf_counter()
+    if checkpoint:
+        summary, wall = _run_policy(scenario, checkpoint, backend, seed, scale, duration, measure_start, rv_rate, device)
+    else:
+        summary, wall = _run_rule(scenario, controller, backend, seed, scale, duration, measure_start, rv_rate)
+    out = _flat(summary)
+    out["wall_s"] = wall
+    out["wall_total_s"] = time.perf_counter() - t_total
+    return out
+
+
+def _run_rule(scenario, controller, backend, seed, scale, duration, measure_start, rv_rate):
+    from narl_highway.engine.controllers import make_controller
+
+    mode, uses_rv, rule = RULE_CONTROLLERS[controller]
+    kw = dict(duration=duration, seed=seed, rv_rate=rv_rate if uses_rv else 0.0, demand_scale=scale,
+              junction_mode=mode, measure_start=measure_start)
+    if backend == "sumo":
+        from .sumo_backend import make_sumo_engine
+
+        eng = make_sumo_engine(scenario, **kw)
+    else:
+        from narl_highway.simulation import make_engine
+
+        eng = make_engine(scenario, **kw)
+    try:
+        t0 = time.perf_counter()
+        eng.run(make_controller(rule) if rule else None)
+        wall = time.perf_counter() - t0
+        summary = eng.metrics.summary()
+    finally:
+        if hasattr(eng, "close"):
+            eng.close()
+    return summary, wall
+
+
+def _policy_env(scenario: str, policy, backend: str, seed: int, scale: float, duration: float, measure_start: float,
+                rv_rate: float):
+    from narl_highway.agents.train import TrainArgs, make_env
+
+    meta = policy.metadata
+    kind = meta.get("policy") or {"NARL": "narl", "LocalRL": "local"}.get(meta.get("obs_type"), "narl")
+    return make_env(TrainArgs(scenario=scenario, backend=backend, policy=kind, rv_rate=rv_rate, duration=duration,
+                              seed=seed, env={"warmup": measure_start, "demand_scale": scale}))
+
+
+def _run_policy(scenario, checkpoint, backend, seed, scale, duration, measure_start, rv_rate, device):
+    import torch
+
+    from narl_highway.agents.evaluate import PolicyController
+
+    torch.set_num_threads(1)
+    policy = PolicyController(checkpoint, device=device)
+    env = _policy_env(scenario, policy, backend, seed, scale, duration, measure_start, rv_rate)
+    try:
+        policy.check_env(env)
+        t0 = time.perf_counter()
+        obs, info = env.reset(seed=seed)
+        done = False
+        while not done:
+            obs, _, terminated, truncated, info = env.step(policy.act_batch(obs, info))
+            done = terminated or truncated
+        wall = time.perf_counter() - t0
+        summary = info["metrics"]
+    finally:
+        env.close()
+    return summary, wall
+
+
+# ================================================================================ preflight
+def preflight(args: ValidateArgs) -> str:
+    """Check everything that can be checked before any work; returns the SUMO version.
+
+    Raises ``ValueError``/``FileNotFoundError`` for bad arguments, an unknown scenario
+    (``ScenarioError``) or a checkpoint that does not fit the scenario (its observation
+    layout), and :class:`.sumo_runtime.SumoUnavailableError` when SUMO is missing or broken.
+    """
+    from narl_highway.scenario import load_scenario
+
+    from .sumo_runtime import check_sumo
+
+    args.validate()
+    version = check_sumo()
+    sc = load_scenario(args.scenario)
+    sc.validate()
+    if args.checkpoints:
+        from narl_highway.agents.evaluate import PolicyController
+
+        for m, path in args.checkpoints.items():
+            policy = PolicyController(path, device=args.device)
+            env = _policy_env(args.scenario, policy, "light", int(args.seeds[0]), float(args.scales[0]),
+                              float(args.duration), args.measure_start, float(args.rv_rate))
+            try:
+                policy.check_env(env)
+            finally:
+                env.close()
+    return version
+
+
+# ================================================================================ driver
+def _point_kwargs(args: ValidateArgs, controller: str, scale: float, seed: int, backend: str) -> dict:
+    return dict(scenario=args.scenario, controller=controller, backend=backend, seed=int(seed), scale=float(scale),
+                duration=float(args.duration), measure_start=args.measure_start, rv_rate=float(args.rv_rate),
+                checkpoint=args.checkpoints.get(controller) or None, device=args.device)
+
+
+def _label(point) -> str:
+    c, sc, s, b = point
+    return f"{c} x{sc:g} seed {s} {b}"
+
+
+def run_validation(args: ValidateArgs, progress: bool = True, runner: Callable | None = None,
+                   check: bool = True) -> dict:
+    """Run the missing points, then write the report. Returns ``executed`` (runs made by
+    this call), ``failed`` (labels and errors of this call's failures), ``complete``,
+    ``missing`` and the paths (``csv``, ``report``, ``plots``) and ``agreement``.
+
+    ``runner`` replaces :func:`run_point` (tests); ``check=False`` skips :func:`preflight`."""
+    from tqdm import tqdm
+
+    from .isolation import run_isolated_many
+
+    if check:
+        preflight(args)
+    else:
+        args.validate()
+    runner = runner or run_point
+    out = Path(args.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    csv_path = out / "results.csv"
+    rows = read_rows(csv_path)
+    index = {_row_key(r): i for i, r in enumerate(rows)}
+    points = args.points()
+    todo = [p for p in points if not (args.key(*p) in index and rows[index[args.key(*p)]]["status"] == "ok")]
+    executed, failed = 0, []
+
+    def record(point, value: dict | None, error: str, wall_total: float | None = None) -> None:
+        nonlocal executed
+        executed += 1
+        c, sc, s, b = point
+        row = {k: v for k, v in zip(KEY_COLUMNS, args.key(c, sc, s, b))}
+        row.update({k: math.nan for k in METRIC_COLUMNS}, per_intersection_waiting="", per_intersection_passages="",
+                   sumo_version="", wall_s=math.nan, wall_total_s=math.nan)
+        if value is not None:
+            row.update(value)
+            if wall_total is not None:
+                row["wall_total_s"] = wall_total  # the SUMO process, start-up included
+        row["status"] = "ok" if value is not None else "failed"
+        row["error"] = "" if value is not None else " ".join(error.split())[:500]
+        row["finished_at"] = time.strftime("%Y-%m-%dT%H:%M:%S")
+        k = _row_key(row)
+        if k in index:
+            rows[index[k]] = row
+        else:
+            index[k] = len(rows)
+            rows.append(row)
+        write_rows(csv_path, rows)  # after every run: an interruption loses at most the runs in flight
+        if value is None:
+            failed.append((_label(point), row["error"]))
+
+    light = [p for p in todo if p[3] == "light"]
+    sumo = [p for p in todo if p[3] == "sumo"]
+    with tqdm(total=len(todo), desc="validate", unit="run", disable=not progress) as bar:
+        for p in light:
+            bar.set_postfix_str(_label(p))
+            try:
+                value = runner(**_point_kwargs(args, *p))
+                record(p, value, "")
+            except Exception as exc:  # noqa: BLE001 -- recorded for the point; the others go on
+                record(p, None, f"{type(exc).__name__}: {exc}")
+            bar.update(1)
+        w = int(args.workers)
+        for i in range(0, len(sumo), w):
+            batch = sumo[i:i + w]
+            bar.set_postfix_str(", ".join(_label(p) for p in batch))
+            results = run_isolated_many(runner, [_point_kwargs(args, *p) for p in batch], max_workers=w,
+                                        timeout=args.timeout, labels=[_label(p) for p in batch])
+            for p, res in zip(batch, results):
+                if res.ok:
+                    record(p, res.value, "", wall_total=res.wall_s)
+                else:
+                    record(p, None, res.error.summary if res.error is not None else "unknown failure")
+                bar.update(1)
+    report = write_report(args, rows)
+    report.update(executed=executed, failed=failed, csv=str(csv_path))
+    return report
+
+
+def _row_key(r: dict) -> tuple:
+    return (str(r["scenario"]), float(r["duration"]), float(r["measure_last"]), float(r["rv_rate"]),
+            str(r["controller"]), str(r["checkpoint"] or ""), float(r["scale"]), int(r["seed"]), str(r["backend"]))
+
+
+# ================================================================================ files
+def read_rows(path: str | Path) -> list[dict]:
+    path = Path(path)
+    if not path.exists():
+        return []
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    for r in rows:
+        for k in _FLOAT_KEYS:
+            r[k] = float(r[k])
+        r["seed"] = int(r["seed"])
+        for k in _FLOAT_COLUMNS:
+            v = r.get(k, "")
+            r[k] = float(v) if v not in ("", None) else math.nan
+        for k in COLUMNS:
+            r.setdefault(k, "")
+    return rows
+
+
+def _cell(v) -> str:
+    if isinstance(v, float):
+        if math.isnan(v):
+            return ""
+        if v.is_integer() and abs(v) < 1e15:
+            return str(int(v))
+        return repr(v)  # round-trips exactly
+    return str(v)
+
+
+def write_rows(path: str | Path, rows: Sequence[dict]) -> None:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(COLUMNS)
+    for r in rows:
+        w.writerow([_cell(r.get(k, "")) for k in COLUMNS])
+    atomic_write_text(path, buf.getvalue())
+
+
+# ================================================================================ metrics
+def _finite_pairs(a, b) -> tuple[np.ndarray, np.ndarray]:
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    ok = np.isfinite(a) & np.isfinite(b)
+    return a[ok], b[ok]
+
+
+def spearman(a: Iterable[float], b: Iterable[float]) -> float:
+    """Spearman rank correlation of paired values (non-finite pairs dropped); NaN if undefined."""
+    from scipy import stats
+
+    a, b = _finite_pairs(list(a), list(b))
+    if len(a) < 2 or np.ptp(a) == 0 or np.ptp(b) == 0:
+        return math.nan
+    return float(stats.spearmanr(a, b).statistic)
+
+
+def kendall(a: Iterable[float], b: Iterable[float]) -> float:
+    """Kendall tau (tau-b) of two rankings given as scores; 1 = the same order."""
+    from scipy import stats
+
+    a, b = _finite_pairs(list(a), list(b))
+    if len(a) < 2 or np.ptp(a) == 0 or np.ptp(b) == 0:
+        return math.nan
+    return float(stats.kendalltau(a, b).statistic)
+
+
+def pearson(a: Iterable[float], b: Iterable[float]) -> float:
+    from scipy import stats
+
+    a, b = _finite_pairs(list(a), list(b))
+    if len(a) < 2 or np.ptp(a) == 0 or np.ptp(b) == 0:
+        return math.nan
+    return float(stats.pearsonr(a, b).statistic)
+
+
+def _ratio(a: float, b: float) -> float:
+    return a / b if (math.isfinite(a) and math.isfinite(b) and b != 0) else math.nan
+
+
+def _vec(text: str) -> np.ndarray:
+    return np.array(text.split(), float) if text else np.zeros(0)
+
+
+def aggregate(rows: Sequence[dict], args: ValidateArgs) -> dict:
+    """Per (controller, scale): ``{backend: {metric: mean over seeds, ...}}`` from the ok rows
+    of the requested points; also ``n`` (seeds), ``std_waiting``, per-intersection means
+    (``pi_waiting``, ``pi_passages``) and wall times."""
+    by_key = {_row_key(r): r for r in rows if r["status"] == "ok"}
+    out: dict = {}
+    for m in args.methods:
+        for sc in args.scales:
+            cell = {}
+            for b in BACKENDS:
+                rs = [by_key[k] for s in args.seeds if (k := args.key(m, sc, s, b)) in by_key]
+                if not rs:
+                    continue
+                d: dict[str, Any] = {"n": len(rs)}
+                for k in METRIC_COLUMNS + ("wall_s", "wall_total_s"):
+                    v = np.array([r[k] for r in rs], float)
+                    d[k] = float(np.nanmean(v)) if np.isfinite(v).any() else math.nan
+                w = np.array([r["mean_waiting"] for r in rs], float)
+                d["std_waiting"] = float(np.nanstd(w)) if np.isfinite(w).any() else math.nan
+                pw = [_vec(r["per_intersection_waiting"]) for r in rs]
+                pp = [_vec(r["per_intersection_passages"]) for r in rs]
+                if pw and len({len(x) for x in pw}) == 1 and len(pw[0]):
+                    with np.errstate(all="ignore"):
+                        stack = np.vstack(pw)
+                        n_fin = np.isfinite(stack).sum(axis=0)
+                        d["pi_waiting"] = np.where(n_fin > 0, np.nansum(stack, axis=0) / np.maximum(n_fin, 1), np.nan)
+                        d["pi_passages"] = np.vstack(pp).mean(axis=0)
+                d["sumo_version"] = sorted({r["sumo_version"] for r in rs if r["sumo_version"]})
+                cell[b] = d
+            out[(m, float(sc))] = cell
+    return out
+
+
+def agreement(agg: dict, methods: Sequence[str], scales: Sequence[float]) -> dict:
+    """The agreement metrics and the issue's targets from :func:`aggregate`'s output
+    (points that lack a backend are left out)."""
+    pts = [(m, float(sc)) for m in methods for sc in scales if len(agg.get((m, float(sc)), {})) == 2]
+    res: dict[str, Any] = {"points": pts}
+
+    def col(metric, backend, subset=pts):
+        return np.array([agg[p][backend][metric] for p in subset], float)
+
+    res["spearman"] = {k: spearman(col(k, "light"), col(k, "sumo")) for k, _, _ in AGREEMENT_METRICS}
+    res["ratio"] = {p: {k: _ratio(agg[p]["light"][k], agg[p]["sumo"][k]) for k, _, _ in AGREEMENT_METRICS} for p in pts}
+    kt, rank_ok, ranks = {}, {}, {}
+    for sc in scales:
+        sub = [(m, float(sc)) for m in methods if (m, float(sc)) in pts]
+        kt[float(sc)] = {k: kendall(col(k, "light", sub), col(k, "sumo", sub)) for k, _, _ in AGREEMENT_METRICS}
+        lw, sw = col("mean_waiting", "light", sub), col("mean_waiting", "sumo", sub)
+        order_l = [sub[i][0] for i in np.argsort(lw, kind="stable")]
+        order_s = [sub[i][0] for i in np.argsort(sw, kind="stable")]
+        ranks[float(sc)] = (order_l, order_s)
+        rank_ok[float(sc)] = len(sub) >= 2 and order_l == order_s and bool(np.isfinite(lw).all() and np.isfinite(sw).all())
+    res["kendall"] = kt
+    res["ranking"] = ranks
+    res["ranking_same"] = rank_ok
+    # per-intersection waiting, pooled over points
+    xs, ys = [], []
+    for p in pts:
+        a, b = agg[p]["light"].get("pi_waiting"), agg[p]["sumo"].get("pi_waiting")
+        if a is not None and b is not None and len(a) == len(b):
+            xs.append(a)
+            ys.append(b)
+    res["pi_light"] = np.concatenate(xs) if xs else np.zeros(0)
+    res["pi_sumo"] = np.concatenate(ys) if ys else np.zeros(0)
+    res["pearson_per_intersection"] = pearson(res["pi_light"], res["pi_sumo"])
+    res["pearson_per_intersection_n"] = int(np.sum(np.isfinite(res["pi_light"]) & np.isfinite(res["pi_sumo"])))
+    al, asu = col("arrived", "light").sum(), col("arrived", "sumo").sum()
+    res["throughput_ratio"] = _ratio(float(al), float(asu))
+    res["passages_ratio"] = _ratio(float(col("passages", "light").sum()), float(col("passages", "sumo").sum()))
+    wl, ws = col("wall_s", "light"), col("wall_s", "sumo")
+    res["wall_light_s"], res["wall_sumo_s"] = float(np.nansum(wl)), float(np.nansum(ws))
+    res["wall_ratio"] = _ratio(res["wall_light_s"], res["wall_sumo_s"])  # light / SUMO
+    hv = [p for p in pts if p[0] in HV_ONLY]
+    res["hv_factors"] = {p: _factor(res["ratio"][p]["mean_waiting"]) for p in hv}
+    res["targets"] = {
+        "ranking": bool(rank_ok) and all(rank_ok.values()),
+        "spearman": bool(res["spearman"]["mean_waiting"] >= SPEARMAN_TARGET),
+        "hv_factor": bool(hv) and all(f <= HV_FACTOR_TARGET for f in res["hv_factors"].values()),
+    }
+    return res
+
+
+def _factor(r: float) -> float:
+    return max(r, 1.0 / r) if (math.isfinite(r) and r > 0) else math.inf
+
+
+# ================================================================================ report
+def _f(v, fmt="{:.2f}") -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "-"
+    return fmt.format(v)
+
+
+def _yes(b: bool) -> str:
+    return "**yes**" if b else "**NO**"
+
+
+def _label_m(m: str) -> str:
+    return LABELS.get(m, m)
+
+
+def write_report(args: ValidateArgs, rows: Sequence[dict]) -> dict:
+    """``report.md`` and the two PNGs in ``args.out_dir`` from the rows of the requested
+    points; INCOMPLETE (no targets evaluated) while any point is missing."""
+    from narl_highway.scenario import load_scenario
+
+    out = Path(args.out_dir)
+    by_key = {_row_key(r): r for r in rows}
+    points = args.points()
+    missing = []
+    for p in points:
+        r = by_key.get(args.key(*p))
+        if r is None or r["status"] != "ok":
+            missing.append((p, "not run" if r is None else f"failed: {r['error']}"))
+    complete = not missing
+    agg = aggregate(rows, args)
+    ag = agreement(agg, args.methods, args.scales)
+    try:
+        inter_ids = list(load_scenario(args.scenario).intersections("signalized").ids)
+    except Exception:  # noqa: BLE001 -- the report does not need the ids
+        inter_ids = []
+    versions = sorted({v for cell in agg.values() for d in cell.values() for v in d.get("sumo_version", [])})
+    n_runs = len(points) - len(missing)
+
+    L: list[str] = []
+    if complete:
+        L.append(f"# Cross-check light vs SUMO: `{args.scenario}`")
+    else:
+        L += [f"# INCOMPLETE cross-check light vs SUMO: `{args.scenario}`", "",
+              f"**INCOMPLETE: {len(missing)} of {len(points)} runs are missing. This is not a validation result; "
+              "no target is evaluated.** Rerun the same command to retry the missing points (finished points are "
+              "kept).", "", "| missing point (controller, scale, seed, backend) | reason |", "|---|---|"]
+        L += [f"| {_label_m(c)}, x{sc:g}, seed {s}, {b} | {reason.replace('|', '/')[:300]} |"
+              for (c, sc, s, b), reason in missing]
+    L += ["", f"Same departures on both backends per (controller, scale, seed): seeds {', '.join(map(str, args.seeds))}; "
+          f"{args.duration:g} s simulated, metrics over the last {args.measure_last:g} s "
+          f"(t = {args.measure_start:g}-{args.duration:g} s); RV controllers at {args.rv_rate:.0%} RVs, HV-only "
+          f"controllers at 0 %; demand scales {', '.join(f'{s:g}' for s in args.scales)}. "
+          f"SUMO {', '.join(versions) or '-'} (libsumo, one spawned process per run). {n_runs} runs "
+          f"in `{args.out_dir}/results.csv`."]
+    for m, p in args.checkpoints.items():
+        L.append(f"Policy `{m}`: checkpoint `{p}`, run through the gym environment on each backend, greedy.")
+
+    if complete:
+        t = ag["targets"]
+        hvf = ag["hv_factors"]
+        worst = max(hvf.items(), key=lambda kv: kv[1]) if hvf else None
+        L += ["", "## Targets (issue 5)", "", "| target | measured | holds |", "|---|---|---|",
+              f"| same controller ranking (waiting) at every scale | "
+              f"{', '.join(f'x{sc:g}: ' + ('same' if ok else 'differs') for sc, ok in ag['ranking_same'].items())} "
+              f"| {_yes(t['ranking'])} |",
+              f"| Spearman of waiting over all (controller, scale) points >= {SPEARMAN_TARGET:g} | "
+              f"{_f(ag['spearman']['mean_waiting'], '{:.3f}')} ({len(ag['points'])} points) | {_yes(t['spearman'])} |",
+              f"| every HV-only point within a factor {HV_FACTOR_TARGET:g} | "
+              + (f"worst {_label_m(worst[0][0])} x{worst[0][1]:g}: factor {_f(worst[1], '{:.2f}')}" if worst else "no HV-only point")
+              + f" | {_yes(t['hv_factor'])} |"]
+    L += ["", "## Agreement metrics" + ("" if complete else " (partial data: NOT a result)"), "",
+          "| metric | Spearman over points | " + " | ".join(f"Kendall tau x{sc:g}" for sc in args.scales)
+          + " | ratio light/SUMO (min-max) |", "|---|---|" + "---|" * len(args.scales) + "---|"]
+    for k, label, _ in AGREEMENT_METRICS:
+        rs = [ag["ratio"][p][k] for p in ag["points"]]
+        rs = [x for x in rs if math.isfinite(x)]
+        L.append(f"| {label} | {_f(ag['spearman'][k], '{:.3f}')} | "
+                 + " | ".join(_f(ag["kendall"][float(sc)][k], "{:.3f}") for sc in args.scales)
+                 + f" | {(f'{min(rs):.2f}-{max(rs):.2f}' if rs else '-')} |")
+    L += ["",
+          f"- Pearson r of per-intersection waiting (means over seeds, pooled over {len(ag['points'])} points, "
+          f"{ag['pearson_per_intersection_n']} intersection values): **{_f(ag['pearson_per_intersection'], '{:.3f}')}**",
+          f"- Throughput ratio (arrivals light/SUMO, summed over points): **{_f(ag['throughput_ratio'], '{:.3f}')}**; "
+          f"passages light/SUMO: {_f(ag['passages_ratio'], '{:.3f}')}",
+          f"- Wall-clock ratio light/SUMO (seconds in the run loop, summed over points): "
+          f"**{_f(ag['wall_ratio'], '{:.3f}')}** ({_f(ag['wall_light_s'], '{:.1f}')} s vs "
+          f"{_f(ag['wall_sumo_s'], '{:.1f}')} s: the light engine is "
+          f"{_f(_ratio(ag['wall_sumo_s'], ag['wall_light_s']), '{:.1f}')}x faster)"]
+    for sc in args.scales:
+        if float(sc) in ag["ranking"]:
+            ol, os_ = ag["ranking"][float(sc)]
+            L.append(f"- Ranking by waiting at x{sc:g} (best first): light {' < '.join(map(_label_m, ol))}; "
+                     f"SUMO {' < '.join(map(_label_m, os_))}")
+
+    L += ["", "## Per (controller, scale)" + ("" if complete else " (partial data)"), "",
+          "Means over seeds. W = mean waiting per passage in the window (s, ± std over seeds), TTS = total time "
+          "spent (veh-h), arrivals over the whole run, ins. q = vehicles still queued for insertion at the end; "
+          "teleports are SUMO's (time-to-teleport is off by default, so 0 unless gridlock handling was enabled).", "",
+          "| controller | scale | seeds | W light | W SUMO | W ratio | passages L / S | arrivals L / S | arr. ratio "
+          "| TTS L / S | ins. q L / S | collisions L / S | teleports | wall s L / S |",
+          "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for m in args.methods:
+        for sc in args.scales:
+            cell = agg.get((m, float(sc)), {})
+            lt, su = cell.get("light", {}), cell.get("sumo", {})
+
+            def g(d, k, fmt="{:.0f}"):
+                return _f(d.get(k, math.nan), fmt)
+
+            n = f"{lt.get('n', 0)}/{su.get('n', 0)}"
+            L.append(f"| {_label_m(m)} | {sc:g} | {n} | {g(lt, 'mean_waiting', '{:.2f}')} ± {g(lt, 'std_waiting', '{:.2f}')} "
+                     f"| {g(su, 'mean_waiting', '{:.2f}')} ± {g(su, 'std_waiting', '{:.2f}')} "
+                     f"| {_f(_ratio(lt.get('mean_waiting', math.nan), su.get('mean_waiting', math.nan)), '{:.2f}')} "
+                     f"| {g(lt, 'passages')} / {g(su, 'passages')} | {g(lt, 'arrived')} / {g(su, 'arrived')} "
+                     f"| {_f(_ratio(lt.get('arrived', math.nan), su.get('arrived', math.nan)), '{:.2f}')} "
+                     f"| {g(lt, 'total_time_spent_h', '{:.1f}')} / {g(su, 'total_time_spent_h', '{:.1f}')} "
+                     f"| {g(lt, 'insertion_queue')} / {g(su, 'insertion_queue')} "
+                     f"| {g(lt, 'collisions')} / {g(su, 'collisions')} | {g(su, 'teleports')} "
+                     f"| {g(lt, 'wall_s', '{:.1f}')} / {g(su, 'wall_s', '{:.1f}')} |")
+
+    # per-intersection: mean over points of each backend, largest differences first
+    pi_rows = _per_intersection_rows(agg, ag["points"])
+    if pi_rows:
+        L += ["", "## Per intersection (waiting, mean over points)", "",
+              "Mean over the (controller, scale) points of the per-intersection mean waiting; sorted by the absolute "
+              "difference. Passages are per run (mean).", "",
+              "| # | junction | W light | W SUMO | light - SUMO | passages L / S |", "|---|---|---|---|---|---|"]
+        for i, wl, ws, pl, ps in pi_rows:
+            name = inter_ids[i][:32] if i < len(inter_ids) else ""
+            L.append(f"| {i} | {name} | {_f(wl)} | {_f(ws)} | {_f(wl - ws, '{:+.2f}')} | {_f(pl, '{:.0f}')} / {_f(ps, '{:.0f}')} |")
+    L += ["", "Plots: `waiting.png` (waiting per controller and scale, both backends), `per_intersection.png` "
+          "(per-intersection waiting, light vs SUMO, y = x).", ""]
+    report_path = atomic_write_text(out / "report.md", "\n".join(L))
+    note = None if complete else f"INCOMPLETE: {len(missing)} of {len(points)} runs missing"
+    plots = [plot_waiting(agg, args, out / "waiting.png", note), plot_scatter(ag, agg, args, out / "per_intersection.png", note)]
+    return {"complete": complete, "missing": [(_label(p), reason) for p, reason in missing], "report": str(report_path),
+            "plots": [str(p) for p in plots], "agreement": ag, "aggregate": agg, "text": "\n".join(L)}
+
+
+def _per_intersection_rows(agg, pts):
+    wl, ws, pl, ps = [], [], [], []
+    for p in pts:
+        a, b = agg[p]["light"], agg[p]["sumo"]
+        if a.get("pi_waiting") is None or b.get("pi_waiting") is None or len(a["pi_waiting"]) != len(b["pi_waiting"]):
+            continue
+        wl.append(a["pi_waiting"]), ws.append(b["pi_waiting"]), pl.append(a["pi_passages"]), ps.append(b["pi_passages"])
+    if not wl:
+        return []
+    with np.errstate(all="ignore"):
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            mwl, mws = np.nanmean(np.vstack(wl), axis=0), np.nanmean(np.vstack(ws), axis=0)
+    mpl, mps = np.mean(np.vstack(pl), axis=0), np.mean(np.vstack(ps), axis=0)
+    d = np.abs(np.nan_to_num(mwl - mws, nan=-1.0))
+    order = np.argsort(-d, kind="stable")
+    return [(int(i), float(mwl[i]), float(mws[i]), float(mpl[i]), float(mps[i])) for i in order]
+
+
+# ================================================================================ plots
+def _save(fig, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", bbox_inches="tight", dpi=110)
+    plt.close(fig)
+    return atomic_write_bytes(path, buf.getvalue())
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_waiting(agg: dict, args: ValidateArgs, path: Path, note: str | None = None) -> Path:
+    """Waiting per controller against the demand scale: light solid, SUMO dashed (± std over seeds)."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(8, 4.8))
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, m in enumerate(args.methods):
+        for b, style, marker in (("light", "-", "o"), ("sumo", "--", "s")):
+            xs = [float(sc) for sc in args.scales if b in agg.get((m, float(sc)), {})]
+            ys = [agg[(m, x)][b]["mean_waiting"] for x in xs]
+            es = [agg[(m, x)][b]["std_waiting"] for x in xs]
+            if xs:
+                ax.errorbar(xs, ys, yerr=es, linestyle=style, marker=marker, color=colors[i % len(colors)], capsize=3,
+                            label=f"{_label_m(m)} ({'light' if b == 'light' else 'SUMO'})")
+    ax.set_xlabel("demand scale")
+    ax.set_ylabel("mean waiting per passage (s)")
+    ax.set_xticks([float(s) for s in args.scales])
+    title = f"{args.scenario}: waiting, light (solid) vs SUMO (dashed)"
+    ax.set_title(title + (f"\n{note}" if note else ""), color="red" if note else "black")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    return _save(fig, path)
+
+
+def plot_scatter(ag: dict, agg: dict, args: ValidateArgs, path: Path, note: str | None = None) -> Path:
+    """Per-intersection waiting, light vs SUMO, one marker per (point, intersection), y = x."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(5.6, 5.4))
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    hi = 1.0
+    for i, m in enumerate(args.methods):
+        xs, ys = [], []
+        for sc in args.scales:
+            p = (m, float(sc))
+            if p in ag["points"] and agg[p]["light"].get("pi_waiting") is not None and agg[p]["sumo"].get("pi_waiting") is not None:
+                a, b = _finite_pairs(agg[p]["light"]["pi_waiting"], agg[p]["sumo"]["pi_waiting"])
+                xs.append(a), ys.append(b)
+        if xs:
+            x, y = np.concatenate(xs), np.concatenate(ys)
+            if len(x):
+                hi = max(hi, float(x.max()), float(y.max()))
+            ax.scatter(y, x, s=14, alpha=0.7, color=colors[i % len(colors)], label=_label_m(m))
+    ax.plot([0, hi * 1.05], [0, hi * 1.05], "k--", lw=1, label="y = x")
+    ax.set_xlim(0, hi * 1.05)
+    ax.set_ylim(0, hi * 1.05)
+    ax.set_xlabel("SUMO: mean waiting per passage (s)")
+    ax.set_ylabel("light: mean waiting per passage (s)")
+    title = f"per intersection, Pearson r = {_f(ag['pearson_per_intersection'], '{:.3f}')}"
+    ax.set_title(title + (f"\n{note}" if note else ""), color="red" if note else "black")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    return _save(fig, path)
