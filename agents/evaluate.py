@@ -255,6 +255,7 @@ def plot_rv_distribution(rows: list[dict], path: Path) -> None:
     fig, ax = plt.subplots(figsize=(9, 4.5))
     for m, d in data.items():
         ax.plot(np.arange(len(d)), d, marker="o", label=f"{LABELS[m]} (spread {np.nanstd(d):.3f})")
+    ax.set_xticks(np.arange(len(next(iter(data.values())))))
     ax.set_xlabel("controlled intersection")
     ax.set_ylabel("RV share in control zones")
     ax.set_title("RV distribution across intersections (time-averaged)")
