@@ -10,7 +10,8 @@ crosses over, so no transition straddles two episodes.
 
 Checkpoints (agent, optimizer, noise generator, config, observation layout, scenario)
 and a JSON state file are written atomically every ``checkpoint_every`` iterations and
-at the end; ``resume=True`` continues from the last one. The replay buffer is not saved
+at the end; ``resume=True`` continues from the last one. At the end ``policy.pt`` holds
+the online network alone in float16, the small file to ship and evaluate. The replay buffer is not saved
 (it can be GBs): a resumed run refills it for ``learning_starts`` transitions before
 learning again.
 """
@@ -194,8 +195,10 @@ def train(args: TrainArgs, progress: bool = True) -> dict:
             atomic_write_text(state_path, json.dumps({"iteration": iteration + 1, "global_step": global_step,
                                                       "episodes": episodes, "args": _jsonable(args)}, indent=1))
     writer.close()
+    # the shippable policy: online network only, float16 (a few MB; cannot resume training)
+    agent.save(run_dir / "policy.pt", metadata=meta, policy_only=True, half=True)
     wall = time.perf_counter() - t0
-    return {"checkpoint": str(ckpt_path), "global_step": global_step, "updates": agent.num_updates,
+    return {"checkpoint": str(ckpt_path), "policy": str(run_dir / "policy.pt"), "global_step": global_step, "updates": agent.num_updates,
             "episodes": episodes, "wall_s": wall, "env_steps_per_s": (global_step - steps0) / max(wall, 1e-9),
             "updates_per_s": (agent.num_updates - updates0) / max(wall, 1e-9), "device": str(device)}
 

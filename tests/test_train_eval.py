@@ -27,6 +27,7 @@ def test_train_writes_checkpoint_and_resumes(tmp_path, one_torch_thread):
     assert r2["global_step"] == 120  # continued from step 80
     assert json.loads((tmp_path / "narl" / "state.json").read_text())["iteration"] == 3
     assert list((tmp_path / "narl" / "tb").iterdir())
+    assert PolicyController(tmp_path / "narl" / "policy.pt").agent.obs_dim == make_env(_args(tmp_path)).obs_dim
 
 
 def test_checkpoint_for_another_observation_layout_is_refused(tmp_path, one_torch_thread):
