@@ -346,6 +346,8 @@ def run_validation(args: ValidateArgs, progress: bool = True, runner: Callable |
 
     light = [p for p in todo if p[3] == "light"]
     sumo = [p for p in todo if p[3] == "sumo"]
+    if light and runner is run_point:
+        _warm_up(args)
     with tqdm(total=len(todo), desc="validate", unit="run", disable=not progress) as bar:
         for p in light:
             bar.set_postfix_str(_label(p))
@@ -370,6 +372,21 @@ def run_validation(args: ValidateArgs, progress: bool = True, runner: Callable |
     report = write_report(args, rows)
     report.update(executed=executed, failed=failed, csv=str(csv_path))
     return report
+
+
+def _warm_up(args: ValidateArgs) -> None:
+    """A short untimed light run per junction mode, so that compilation and first-call
+    caches do not count in the first timed run's wall time."""
+    from narl_highway.engine.controllers import make_controller
+    from narl_highway.simulation import make_engine
+
+    for mode, uses_rv, rule in {RULE_CONTROLLERS[m] for m in args.controllers}:
+        try:
+            eng = make_engine(args.scenario, duration=min(30.0, float(args.duration)), seed=0,
+                              rv_rate=float(args.rv_rate) if uses_rv else 0.0, junction_mode=mode, measure_start=0.0)
+            eng.run(make_controller(rule) if rule else None)
+        except Exception:  # noqa: BLE001 -- the timed run reports the error for its point
+            pass
 
 
 def _row_key(r: dict) -> tuple:
@@ -642,11 +659,14 @@ def write_report(args: ValidateArgs, rows: Sequence[dict]) -> dict:
 
     L += ["", "## Per (controller, scale)" + ("" if complete else " (partial data)"), "",
           "Means over seeds. W = mean waiting per passage in the window (s, ± std over seeds), TTS = total time "
-          "spent (veh-h), arrivals over the whole run, ins. q = vehicles still queued for insertion at the end; "
+          "spent (veh-h), arrivals over the whole run, ins. q = vehicles still queued for insertion at the end, "
+          "conflicts at the controlled intersections and hard collisions (both computed by the shared engine code "
+          "from each backend's positions); "
           "teleports are SUMO's (time-to-teleport is off by default, so 0 unless gridlock handling was enabled).", "",
           "| controller | scale | seeds | W light | W SUMO | W ratio | passages L / S | arrivals L / S | arr. ratio "
-          "| TTS L / S | ins. q L / S | collisions L / S | teleports | wall s L / S |",
-          "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+          "| TTS L / S | ins. q L / S | conflicts L / S | collisions L / S | max RV hold s L / S | teleports "
+          "| wall s L / S |",
+          "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for m in args.methods:
         for sc in args.scales:
             cell = agg.get((m, float(sc)), {})
@@ -663,7 +683,9 @@ def write_report(args: ValidateArgs, rows: Sequence[dict]) -> dict:
                      f"| {_f(_ratio(lt.get('arrived', math.nan), su.get('arrived', math.nan)), '{:.2f}')} "
                      f"| {g(lt, 'total_time_spent_h', '{:.1f}')} / {g(su, 'total_time_spent_h', '{:.1f}')} "
                      f"| {g(lt, 'insertion_queue')} / {g(su, 'insertion_queue')} "
-                     f"| {g(lt, 'collisions')} / {g(su, 'collisions')} | {g(su, 'teleports')} "
+                     f"| {g(lt, 'conflicts_controlled')} / {g(su, 'conflicts_controlled')} "
+                     f"| {g(lt, 'collisions')} / {g(su, 'collisions')} "
+                     f"| {g(lt, 'max_rv_hold')} / {g(su, 'max_rv_hold')} | {g(su, 'teleports')} "
                      f"| {g(lt, 'wall_s', '{:.1f}')} / {g(su, 'wall_s', '{:.1f}')} |")
 
     # per-intersection: mean over points of each backend, largest differences first

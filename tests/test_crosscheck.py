@@ -1,0 +1,215 @@
+"""``narl validate`` (validation/crosscheck.py): the quick variant end to end, resume, a failed
+SUMO point, bad input, and the agreement metrics on hand-made numbers."""
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+import pytest
+
+pytest.importorskip("libsumo")
+
+from typer.testing import CliRunner  # noqa: E402
+
+from narl_highway.cli import app  # noqa: E402
+from narl_highway.validation import crosscheck as cc  # noqa: E402
+from narl_highway.validation.sumo_runtime import SumoUnavailableError  # noqa: E402
+
+AGREEMENT_WORDS = ("Spearman", "Kendall tau", "ratio light/SUMO", "Pearson r of per-intersection waiting",
+                   "Throughput ratio", "Wall-clock ratio")
+
+
+def failing_sumo_runner(**kw):
+    """run_point, except that SUMO at scale 0.5 raises and SUMO at scale 1.0 kills its process."""
+    if kw["backend"] == "sumo" and kw["scale"] == 0.5:
+        raise RuntimeError("injected SUMO failure")
+    if kw["backend"] == "sumo" and kw["scale"] == 1.0:
+        os._exit(7)  # a crash: no answer, no traceback
+    return cc.run_point(**kw)
+
+
+def test_quick_end_to_end_then_resume_runs_nothing(tmp_path):
+    out = tmp_path / "v"
+    args = cc.resolve_args(quick=True, out_dir=str(out))
+    assert args.scenario == "grid-2x2" and args.duration == 300.0 and args.measure_last == 200.0
+    r = cc.run_validation(args, progress=False)
+    assert r["executed"] == 8 and r["failed"] == [] and r["complete"]
+    for name in ("results.csv", "report.md", "waiting.png", "per_intersection.png"):
+        assert (out / name).stat().st_size > 0
+    text = (out / "report.md").read_text()
+    assert "INCOMPLETE" not in text and "## Targets" in text
+    for word in AGREEMENT_WORDS:
+        assert word in text, word
+    rows = cc.read_rows(out / "results.csv")
+    assert len(rows) == 8 and all(row["status"] == "ok" for row in rows)
+    assert {(row["controller"], row["scale"], row["backend"]) for row in rows} == {
+        (c, s, b) for c in ("hv_signalized", "fcfs") for s in (0.5, 1.0) for b in ("light", "sumo")}
+    for row in rows:
+        assert row["passages"] > 0 and math.isfinite(row["mean_waiting"]) and row["wall_s"] > 0
+        assert len(row["per_intersection_waiting"].split()) == 4
+        if row["backend"] == "sumo":
+            assert row["sumo_version"].startswith("1.") and row["teleports"] >= 0
+    ag = r["agreement"]
+    assert len(ag["points"]) == 4 and -1 <= ag["spearman"]["mean_waiting"] <= 1
+    assert ag["throughput_ratio"] > 0 and ag["wall_ratio"] > 0
+    before = (out / "results.csv").read_bytes()
+    again = cc.run_validation(args, progress=False)
+    assert again["executed"] == 0 and again["complete"]
+    assert (out / "results.csv").read_bytes() == before
+    # the CLI on the same folder: resumes, runs nothing, reports the metrics
+    res = CliRunner().invoke(app, ["validate", "--quick", "--out-dir", str(out)])
+    assert res.exit_code == 0, res.output
+    assert "0 runs made now" in res.output and "Spearman" in res.output
+    assert (out / "results.csv").read_bytes() == before
+
+
+def test_failed_sumo_points_give_an_incomplete_report_then_are_retried(tmp_path):
+    out = tmp_path / "v"
+    args = cc.resolve_args(quick=True, controllers=["fcfs"], out_dir=str(out))
+    r = cc.run_validation(args, progress=False, runner=failing_sumo_runner)
+    assert r["executed"] == 4 and not r["complete"]
+    assert {label for label, _ in r["failed"]} == {"fcfs x0.5 seed 0 sumo", "fcfs x1 seed 0 sumo"}
+    text = (out / "report.md").read_text()
+    assert text.startswith("# INCOMPLETE") and "2 of 4 runs are missing" in text
+    assert "FCFS, x0.5, seed 0, sumo" in text and "injected SUMO failure" in text
+    assert "FCFS, x1, seed 0, sumo" in text and "exited with code 7" in text
+    assert "## Targets" not in text  # no verdict on partial data
+    rows = cc.read_rows(out / "results.csv")
+    assert sorted(row["status"] for row in rows) == ["failed", "failed", "ok", "ok"]
+    assert (out / "waiting.png").exists()
+    # a rerun retries only the failed points
+    r2 = cc.run_validation(args, progress=False)
+    assert r2["executed"] == 2 and r2["complete"]
+    assert not (out / "report.md").read_text().startswith("# INCOMPLETE")
+    assert len(cc.read_rows(out / "results.csv")) == 4
+
+
+def test_cli_reports_incomplete_as_an_error(tmp_path, monkeypatch):
+    out = tmp_path / "v"
+    args = cc.resolve_args(quick=True, controllers=["fcfs"], scales=[0.5], out_dir=str(out))
+    cc.run_validation(args, progress=False, runner=failing_sumo_runner)
+    # the light point is done; the SUMO point is retried by the CLI and fails again
+    monkeypatch.setattr(cc, "run_point", failing_sumo_runner)
+    res = CliRunner().invoke(app, ["validate", "--quick", "--controllers", "fcfs", "--scales", "0.5",
+                                   "--out-dir", str(out)])
+    assert res.exit_code == 2
+    assert "INCOMPLETE" in res.output and "injected SUMO failure" in res.output
+
+
+def test_sumo_missing_is_a_clear_error_before_any_work(tmp_path, monkeypatch):
+    from narl_highway.validation import sumo_runtime
+
+    def broken(*a, **k):
+        raise SumoUnavailableError("libsumo cannot be imported (test)")
+
+    monkeypatch.setattr(sumo_runtime, "check_sumo", broken)
+    res = CliRunner().invoke(app, ["validate", "--quick", "--out-dir", str(tmp_path / "v")])
+    assert res.exit_code == 2
+    assert "SUMO" in res.output and "libsumo cannot be imported" in res.output
+    assert not (tmp_path / "v").exists()
+    with pytest.raises(SumoUnavailableError):
+        cc.run_validation(cc.resolve_args(quick=True, out_dir=str(tmp_path / "w")), progress=False)
+    assert not (tmp_path / "w").exists()
+
+
+def test_bad_arguments_are_clear_errors(tmp_path):
+    run = CliRunner().invoke
+    res = run(app, ["validate", "--quick", "--controllers", "fcfs,magic", "--out-dir", str(tmp_path / "v")])
+    assert res.exit_code == 2 and "unknown controller 'magic'" in res.output
+    res = run(app, ["validate", "--quick", "--scales", "0.5,big", "--out-dir", str(tmp_path / "v")])
+    assert res.exit_code == 2 and "--scales" in res.output
+    res = run(app, ["validate", "--quick", "--checkpoint", "narl", "--out-dir", str(tmp_path / "v")])
+    assert res.exit_code == 2 and "METHOD=PATH" in res.output
+    res = run(app, ["validate", "--quick", "--checkpoint", f"narl={tmp_path / 'none.pt'}", "--out-dir", str(tmp_path / "v")])
+    assert res.exit_code == 2 and "not found" in res.output
+    res = run(app, ["validate", "--quick", "--scenario", "nowhere", "--out-dir", str(tmp_path / "v")])
+    assert res.exit_code == 2 and "unknown scenario" in res.output
+    assert not (tmp_path / "v").exists()
+    with pytest.raises(ValueError, match="measure_last"):
+        cc.resolve_args(quick=True, measure_last=400.0).validate()
+
+
+def test_checkpoint_for_another_scenario_is_refused_and_a_fitting_one_runs(tmp_path, one_torch_thread):
+    from narl_highway.agents.config import RainbowConfig
+    from narl_highway.agents.rainbow import RainbowAgent
+    from narl_highway.agents.train import TrainArgs, checkpoint_metadata, make_env
+
+    # an untrained policy saved as train() saves it (its observation layout and scenario in the metadata)
+    targs = TrainArgs(scenario="grid-1x1", policy="narl", duration=120.0, env={"warmup": 30.0})
+    env = make_env(targs)
+    agent = RainbowAgent(env.obs_dim, 2, RainbowConfig(hidden_sizes=(32, 32, 32), device="cpu"), seed=0)
+    agent.save(tmp_path / "narl" / "checkpoint.pt", metadata=checkpoint_metadata(env, targs))
+    env.close()
+    ckpt = str(tmp_path / "narl" / "checkpoint.pt")
+    res = CliRunner().invoke(app, ["validate", "--quick", "--checkpoint", f"narl={ckpt}", "--out-dir", str(tmp_path / "v")])
+    assert res.exit_code == 2 and "trained with" in res.output and "grid-1x1" in res.output
+    assert not (tmp_path / "v").exists()
+    # on its own scenario the policy runs on both backends (SUMO through the env in a spawned process)
+    args = cc.resolve_args(quick=True, scenario="grid-1x1", controllers=[], scales=[1.0], checkpoints={"narl": ckpt},
+                           duration=120.0, measure_last=90.0, out_dir=str(tmp_path / "p"))
+    r = cc.run_validation(args, progress=False)
+    assert r["executed"] == 2 and r["complete"], r["failed"]
+    rows = cc.read_rows(tmp_path / "p" / "results.csv")
+    assert {row["controller"] for row in rows} == {"narl"} and all(row["checkpoint"] == ckpt for row in rows)
+    assert "NARL" in (tmp_path / "p" / "report.md").read_text()
+
+
+# -- agreement metrics on hand-made numbers -----------------------------------------------------
+def test_rank_correlations_known_values():
+    assert cc.spearman([1, 2, 3, 4], [1, 3, 2, 4]) == pytest.approx(0.8)  # 1 - 6 * 2 / (4 * 15)
+    assert cc.spearman([1, 2, 3, 4, 5], [5, 6, 7, 8, 7]) == pytest.approx(0.8207826816681233)  # scipy's docs
+    assert cc.spearman([1, 2, 3], [30, 20, 10]) == pytest.approx(-1.0)
+    assert cc.kendall([1, 2, 3], [1, 3, 2]) == pytest.approx(1 / 3)  # 2 concordant, 1 discordant pair
+    assert cc.kendall([1, 2, 3, 4], [4, 3, 2, 1]) == pytest.approx(-1.0)
+    assert cc.pearson([1, 2, 3], [2, 4, 6]) == pytest.approx(1.0)
+    # non-finite pairs are dropped; undefined correlations are NaN, not an exception
+    assert cc.spearman([1, 2, np.nan, 3], [1, 2, 5, 3]) == pytest.approx(1.0)
+    assert math.isnan(cc.spearman([1], [1])) and math.isnan(cc.kendall([1, 1], [1, 2]))
+
+
+def _cell(light_w, sumo_w, light_arr=100.0, sumo_arr=100.0, pi_l=(1.0, 2.0), pi_s=(1.0, 2.0)):
+    def d(w, arr, pi, wall):
+        return {"n": 1, "mean_waiting": w, "std_waiting": 0.0, "passages": 10 * arr, "arrived": arr,
+                "total_time_spent_h": w, "wall_s": wall, "pi_waiting": np.array(pi), "pi_passages": np.ones(len(pi))}
+    return {"light": d(light_w, light_arr, pi_l, 1.0), "sumo": d(sumo_w, sumo_arr, pi_s, 10.0)}
+
+
+def test_agreement_metrics_and_targets_on_hand_made_points():
+    methods, scales = ("hv_signalized", "fcfs", "always_go"), (0.5, 1.0)
+    agg = {("hv_signalized", 0.5): _cell(10, 9), ("fcfs", 0.5): _cell(5, 6), ("always_go", 0.5): _cell(20, 18),
+           ("hv_signalized", 1.0): _cell(15, 12, light_arr=50), ("fcfs", 1.0): _cell(8, 9), ("always_go", 1.0): _cell(30, 25)}
+    ag = cc.agreement(agg, methods, scales)
+    light = [10, 5, 20, 15, 8, 30]
+    sumo = [9, 6, 18, 12, 9, 25]
+    from scipy import stats
+
+    assert ag["spearman"]["mean_waiting"] == pytest.approx(stats.spearmanr(light, sumo).statistic)
+    assert ag["kendall"][0.5]["mean_waiting"] == pytest.approx(1.0)
+    assert ag["ranking_same"] == {0.5: True, 1.0: True} and ag["targets"]["ranking"]
+    assert ag["ratio"][("hv_signalized", 1.0)]["mean_waiting"] == pytest.approx(1.25)
+    assert ag["throughput_ratio"] == pytest.approx(550 / 600)
+    assert ag["wall_ratio"] == pytest.approx(0.1)
+    assert ag["pearson_per_intersection"] == pytest.approx(1.0)
+    assert ag["targets"]["spearman"] and ag["targets"]["hv_factor"]
+    # an HV-only point off by more than 1.5x, and a swapped ranking at one scale
+    agg[("hv_signalized", 1.0)] = _cell(15, 9.5)
+    agg[("fcfs", 1.0)] = _cell(8, 28)
+    ag = cc.agreement(agg, methods, scales)
+    assert ag["hv_factors"][("hv_signalized", 1.0)] == pytest.approx(15 / 9.5)
+    assert not ag["targets"]["hv_factor"]
+    assert ag["ranking_same"] == {0.5: True, 1.0: False} and not ag["targets"]["ranking"]
+    assert ag["kendall"][1.0]["mean_waiting"] == pytest.approx(-1 / 3)
+
+
+def test_csv_round_trip_keeps_keys_and_numbers(tmp_path):
+    args = cc.resolve_args(quick=True)
+    row = {k: v for k, v in zip(cc.KEY_COLUMNS, args.key("fcfs", 0.5, 0, "sumo"))}
+    row.update({k: 0.1 * i for i, k in enumerate(cc.METRIC_COLUMNS)}, status="ok", error="", sumo_version="1.28.0",
+               wall_s=1.25, wall_total_s=2.5, finished_at="now", per_intersection_waiting="1.0 nan",
+               per_intersection_passages="3 0")
+    row["mean_waiting"] = math.nan
+    cc.write_rows(tmp_path / "r.csv", [row])
+    back = cc.read_rows(tmp_path / "r.csv")[0]
+    assert cc._row_key(back) == args.key("fcfs", 0.5, 0, "sumo")
+    assert math.isnan(back["mean_waiting"]) and back["passages"] == row["passages"]
