@@ -235,7 +235,7 @@ class Engine:
         horizon = np.maximum(c.approach_horizon, v[fi] ** 2 / (2 * self.decel[fv]) + v[fi] * 3)
         r = self.routes
         rear_space = np.minimum(lane_rear, g.lane_length)
-        gap_f, lead_f, first_link, exit_lane = lookahead(
+        gap_f, lead_f, first_link, exit_lane, app_link, app_dist = lookahead(
             fv, lane[fi], pos[fi], self.k[fv], horizon, self.route_base, self.route_len, r.edges, g.lane_internal,
             g.lane_next, g.lane_length, g.lane_passenger, g.edge_lane_ptr, g.edge_lanes, g.conn_key, g.conn_link,
             g.n_edges, g.link_first_lane, lane_rear, lane_rear_speed, rear_space, c.max_lookahead_lanes)
@@ -251,7 +251,8 @@ class Engine:
             link = first_link[dec]
             d_line = g.lane_length[self.lane[dv_]] - self.pos[dv_]
             exit_to = np.where(exit_lane[dec] >= 0, exit_lane[dec], g.link_to_lane[link])
-            blocked, forced = self._junction_blocked(act, dv_, link, d_line, exit_to, lane_rear, lane_rear_speed)
+            blocked, forced = self._junction_blocked(act, dv_, link, d_line, exit_to, fv, app_link, app_dist,
+                                                     lane_rear, lane_rear_speed)
             stop_dist[fi[dec[blocked]]] = d_line[blocked]
             entries_forced = dv_[forced]
             self.committed[entries_forced] = True
@@ -280,7 +281,8 @@ class Engine:
         self.pos[act] = pos + v_new * dt
         self._transitions(act)
 
-    def _junction_blocked(self, act, veh, link, d_line, exit_to, lane_rear, lane_rear_speed):
+    def _junction_blocked(self, act, veh, link, d_line, exit_to, app_veh, app_link, app_dist, lane_rear,
+                          lane_rear_speed):
         """For front vehicles ``veh`` about to use ``link``: (blocked, forced commit).
 
         The rules are documented on :func:`kernels.junction_blocked`.
@@ -296,7 +298,7 @@ class Engine:
         min_rear = link_min_rear(act, self.lane, self.pos, self.length, g.lane_internal, g.lane_link,
                                  g.lane_link_offset, g.n_links)
         return junction_blocked(
-            veh, link, d_line, exit_to, sig, self.speed, self.accel, self.decel, self.emergency, self.length,
+            veh, link, d_line, exit_to, app_veh, app_link, app_dist, sig, self.speed, self.accel, self.decel, self.emergency, self.length,
             self.min_gap, self.is_rv, self.rv_cmd, self.committed, self._link_ctrl, lane_rear, lane_rear_speed,
             min_rear, g.foe_ptr, g.foe_link, g.foe_yield, g.foe_cross_self, g.foe_cross_other, g.foe_reverse,
             g.n_links, self.dt,

@@ -28,7 +28,8 @@ def lookahead(fv, lane0, pos0, k0, horizon, route_base, route_len, route_edges, 
     """For lane-front vehicles ``fv``: the gap to the first vehicle ahead on the lanes of
     their route (inf if none within ``horizon``), its speed, the junction link they take
     at the end of their current lane (-1 when on an internal lane or at route end), and
-    the lane they will take after that link (-1 if not reached).
+    the lane they will take after that link (-1 if not reached), and the first two links
+    on their way with the distance to each (for the approach times of right of way).
 
     Leaving a junction, the walk continues on the lane :func:`choose_lane` will pick
     (the lane choice happens there), so a vehicle sees the queue it will join.
@@ -38,6 +39,11 @@ def lookahead(fv, lane0, pos0, k0, horizon, route_base, route_len, route_edges, 
     lead_v = np.zeros(n)
     first_link = np.full(n, -1, np.int32)
     exit_lane = np.full(n, -1, np.int32)
+    # up to two junction links met along the way, with the distance to their entry:
+    # what this vehicle is approaching (right of way must see vehicles upstream of a
+    # short lane, not only those on the lane that feeds the link)
+    app_link = np.full((n, 2), -1, np.int32)
+    app_dist = np.full((n, 2), np.inf)
     for i in range(n):
         v = fv[i]
         cur = lane0[i]
@@ -63,6 +69,12 @@ def lookahead(fv, lane0, pos0, k0, horizon, route_base, route_len, route_edges, 
                 link = conn_link[c]
                 if depth == 0:
                     first_link[i] = link
+                if app_link[i, 0] < 0:
+                    app_link[i, 0] = link
+                    app_dist[i, 0] = dist
+                elif app_link[i, 1] < 0:
+                    app_link[i, 1] = link
+                    app_dist[i, 1] = dist
                 nl = link_first_lane[link]
             if nl < 0:
                 break
@@ -74,7 +86,7 @@ def lookahead(fv, lane0, pos0, k0, horizon, route_base, route_len, route_edges, 
             cur = nl
             if dist >= horizon[i]:
                 break
-    return gap, lead_v, first_link, exit_lane
+    return gap, lead_v, first_link, exit_lane, app_link, app_dist
 
 
 @njit(cache=True)
@@ -222,7 +234,7 @@ def tl_phases(time, tl_offset, tl_phase_ptr, phase_duration):
 
 
 @njit(cache=True)
-def junction_blocked(veh, link, d_line, exit_to, sig, speed, accel, decel, emergency, length, min_gap, is_rv, rv_cmd,
+def junction_blocked(veh, link, d_line, exit_to, app_veh, app_link, app_dist, sig, speed, accel, decel, emergency, length, min_gap, is_rv, rv_cmd,
                      committed, link_ctrl, lane_rear, lane_rear_speed, min_rear, foe_ptr, foe_link, foe_yield,
                      foe_cross_self, foe_cross_other, foe_reverse, n_links, dt, gap_acceptance, approach_horizon, keep_clear, rv_mode):
     """Must each front vehicle ``veh`` halt at its line instead of entering ``link``?
@@ -245,12 +257,17 @@ def junction_blocked(veh, link, d_line, exit_to, sig, speed, accel, decel, emerg
     hopeless = np.zeros(n, np.bool_)
     override = np.zeros(n, np.bool_)  # RV Go or forced commit: never arbitrated away
     eta = np.empty(n)
-    link_eta = np.full(n_links, np.inf)
     for i in range(n):
-        v = speed[veh[i]]
-        eta[i] = d_line[i] / max(v, 1.0)
-        if v > 1.0 and d_line[i] < approach_horizon and eta[i] < link_eta[link[i]]:
-            link_eta[link[i]] = eta[i]
+        eta[i] = d_line[i] / max(speed[veh[i]], 1.0)
+    link_eta = np.full(n_links, np.inf)
+    for i in range(app_veh.shape[0]):
+        v = speed[app_veh[i]]
+        for j in range(2):
+            lk = app_link[i, j]
+            if lk >= 0 and v > 1.0 and app_dist[i, j] < approach_horizon:
+                t = app_dist[i, j] / v
+                if t < link_eta[lk]:
+                    link_eta[lk] = t
     for i in range(n):
         x = veh[i]
         v = speed[x]
