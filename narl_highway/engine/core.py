@@ -2,16 +2,17 @@
 
 State lives in preallocated arrays indexed by *slot* = departure index (so a vehicle's
 id is stable from departure to arrival). A step is a fixed sequence of whole-array
-operations: insertion, a sort by (lane, position) that yields every leader, a bounded
-look-ahead across lane ends for the lane-front vehicles, junction decisions for those
-same vehicles, IDM, movement with lane transitions, and metric accumulation. There is
-no Python loop over vehicles and no all-pairs comparison.
+operations and compiled kernels (:mod:`.kernels`): insertion, a sort by (lane, position)
+that yields every leader, a bounded look-ahead across lane ends for the lane-front
+vehicles, junction decisions for those same vehicles, IDM, movement with lane
+transitions, and metric accumulation. There is no Python loop over vehicles and no
+all-pairs comparison.
 
 Simplifications against SUMO (documented in the README): no lane changing on an edge: a
 vehicle picks, when it enters an edge, the lane with the most free space among those
 that connect to its next edge; vehicles decide to enter a junction at the stop line
-(left turns do not wait inside the junction); priority yielding considers the front
-vehicle of each lane feeding a foe link within ``approach_horizon``.
+(left turns do not wait inside the junction); right of way sees, for each lane-front
+vehicle, the first two junction links on its way within ``approach_horizon``.
 """
 from __future__ import annotations
 
@@ -86,7 +87,6 @@ class Engine:
         self.tau = np.array([t.tau for t in types], dtype=np.float64)
         self.delta = np.array([t.delta for t in types], dtype=np.float64)
         self.speed_factor = np.array([t.speed_factor for t in types], dtype=np.float64)
-        self._next_departure = 0
         # -- static lookups ---------------------------------------------------------------
         g = graph
         self._link_ctrl = inter.junction_ctrl[g.link_junction] if g.n_links else np.zeros(0, np.int32)
@@ -94,7 +94,6 @@ class Engine:
         self._signal_mode = c.junction_mode == "signal"
         self._xing_line_padded = np.r_[routes.xing_line, _INF]  # index -1: no crossing left
         self.metrics = MetricsRecorder(self)
-        self._collision_rows_prev = np.zeros(len(g.foe_link), bool)
         self._requests = np.zeros(0, np.int64)
         self.last_entries = _empty_entries()
 
@@ -185,12 +184,6 @@ class Engine:
     def _lane_rear_space(self) -> np.ndarray:
         """Per lane: free length from its start to the rearmost vehicle's rear (lane length if empty)."""
         return lane_rear_space(self.active, self.lane, self.pos, self.length, self.graph.lane_length)
-
-    def _next_edge(self, v: np.ndarray, k: np.ndarray | None = None) -> np.ndarray:
-        k = self.k[v] if k is None else k
-        has = k + 1 < self.route_len[v]
-        idx = np.where(has, self.route_base[v] + k + 1, 0)
-        return np.where(has, self.routes.edges[idx], -1)
 
     def _coord(self, v: np.ndarray) -> np.ndarray:
         """Route coordinate of the front bumper."""
