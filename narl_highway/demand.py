@@ -10,6 +10,8 @@ from __future__ import annotations
 import csv
 import math
 import os
+import xml.etree.ElementTree as ET
+from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
@@ -124,6 +126,40 @@ class Departures:
         atomic_write_text(path, "\n".join(lines))
         return Path(path)
 
+
+
+def read_sumo_route_counts(path: str | os.PathLike) -> tuple["OrderedDict[tuple[str, ...], int]", int, float]:
+    """Distinct routes (edge tuples) of a routed SUMO file in first-appearance order with
+    their vehicle counts; also the number of vehicles and the last departure time.
+
+    Vehicles with an inline ``<route edges=...>`` and vehicles naming a top-level
+    ``<route id=...>`` are understood; unrouted ``<trip>``/``<flow>`` elements are an error.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"SUMO route file not found: {path}")
+    counts: "OrderedDict[tuple[str, ...], int]" = OrderedDict()
+    named: dict[str, tuple[str, ...]] = {}
+    n, last = 0, 0.0
+    for _, el in ET.iterparse(path, events=("end",)):
+        tag = el.tag.rsplit("}", 1)[-1]
+        if tag == "route" and el.get("id") and el.get("edges"):
+            named[el.get("id")] = tuple(el.get("edges").split())
+        elif tag == "vehicle":
+            inner = el.find("route")
+            if inner is not None and inner.get("edges"):
+                edges = tuple(inner.get("edges").split())
+            elif el.get("route") in named:
+                edges = named[el.get("route")]
+            else:
+                raise ValueError(f"{path}: vehicle {el.get('id')!r} has no route with edges")
+            counts[edges] = counts.get(edges, 0) + 1
+            n += 1
+            last = max(last, float(el.get("depart", "0")))
+            el.clear()
+        elif tag in ("trip", "flow", "person"):
+            raise ValueError(f"{path}: <{tag}> elements are not supported (expected routed vehicles)")
+    return counts, n, last
 
 def generate_departures(
     demand: DemandTable, duration: float = 1500.0, seed: int = 0, rv_rate: float = 0.0,

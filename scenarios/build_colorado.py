@@ -28,13 +28,11 @@ import shutil
 import sys
 import tempfile
 import time
-import xml.etree.ElementTree as ET
-from collections import OrderedDict
 from pathlib import Path
 
 import numpy as np
 
-from narl_highway.demand import DemandTable
+from narl_highway.demand import DemandTable, read_sumo_route_counts
 
 from . import BUILTIN_DIR
 from ._tools import (
@@ -97,32 +95,6 @@ def make_static(net_text: str) -> tuple[str, int, int]:
     return text, changed, dropped
 
 
-def read_route_counts(path: Path) -> tuple["OrderedDict[tuple[str, ...], int]", int, float]:
-    """Distinct routes (edge tuples) in first-appearance order with vehicle counts;
-    also the number of vehicles and the last departure time."""
-    counts: "OrderedDict[tuple[str, ...], int]" = OrderedDict()
-    named: dict[str, tuple[str, ...]] = {}
-    n, last = 0, 0.0
-    for _, el in ET.iterparse(path, events=("end",)):
-        if el.tag == "route" and el.get("id"):
-            named[el.get("id")] = tuple(el.get("edges").split())
-        elif el.tag == "vehicle":
-            inner = el.find("route")
-            if inner is not None:
-                edges = tuple(inner.get("edges").split())
-            elif el.get("route") in named:
-                edges = named[el.get("route")]
-            else:
-                raise ValueError(f"{path}: vehicle {el.get('id')!r} has no route")
-            counts[edges] = counts.get(edges, 0) + 1
-            n += 1
-            last = max(last, float(el.get("depart")))
-            el.clear()
-        elif el.tag in ("trip", "flow", "person"):
-            raise ValueError(f"{path}: <{el.tag}> elements are not supported (expected routed vehicles)")
-    return counts, n, last
-
-
 def tls_junctions(net) -> list[str]:
     """Junction ids of type traffic_light, in the net's order."""
     return [n.getID() for n in net.getNodes() if n.getType() == "traffic_light"]
@@ -165,7 +137,7 @@ def build(source: Path, out_dir: Path, period: float = SOURCE_PERIOD_S, verbose:
         write_normalized_gz(work / "unsignalized.net.xml", tmp / "unsignalized.net.xml.gz")
 
         # 3. demand
-        counts, n_veh, last_depart = read_route_counts(src_rou)
+        counts, n_veh, last_depart = read_sumo_route_counts(src_rou)
         if last_depart >= period:
             raise ValueError(f"{src_rou}: departures run to {last_depart} s, beyond the period {period} s")
         width = max(3, len(str(len(counts) - 1)))

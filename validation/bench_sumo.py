@@ -23,14 +23,12 @@ import math
 import os
 import sys
 import tempfile
-import xml.etree.ElementTree as ET
-from collections import OrderedDict
 from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
 
-from narl_highway.demand import DemandTable, generate_departures
+from narl_highway.demand import DemandTable, generate_departures, read_sumo_route_counts
 
 from .replay import replay_departures, replay_departures_isolated
 
@@ -59,27 +57,9 @@ def demand_table_from_sumo_routes(route_path: str | os.PathLike, horizon_s: floa
     Vehicles with an inline ``<route edges=...>`` and vehicles naming a top-level
     ``<route id=...>`` are both understood.
     """
-    route_path = Path(route_path)
-    if not route_path.is_file():
-        raise FileNotFoundError(f"SUMO route file not found: {route_path}")
     if not (math.isfinite(horizon_s) and horizon_s > 0):
         raise ValueError(f"horizon_s must be a positive number of seconds, got {horizon_s!r}")
-    named: dict[str, tuple[str, ...]] = {}
-    counts: OrderedDict[tuple[str, ...], int] = OrderedDict()
-    for _, elem in ET.iterparse(route_path, events=("end",)):
-        tag = elem.tag.rsplit("}", 1)[-1]
-        if tag == "vehicle":
-            inline = elem.find("route")
-            if inline is not None and inline.get("edges"):
-                edges = tuple(inline.get("edges").split())
-            elif elem.get("route") in named:
-                edges = named[elem.get("route")]
-            else:
-                raise ValueError(f"{route_path}: vehicle {elem.get('id')!r} has no route with edges")
-            counts[edges] = counts.get(edges, 0) + 1
-            elem.clear()
-        elif tag == "route" and elem.get("id") and elem.get("edges"):
-            named[elem.get("id")] = tuple(elem.get("edges").split())
+    counts, _, _ = read_sumo_route_counts(route_path)
     if not counts:
         raise ValueError(f"{route_path}: no vehicles found")
     width = max(3, len(str(len(counts) - 1)))
