@@ -25,7 +25,7 @@ from ..network.routes import CompiledRoutes
 from ..semantics import GO, STOP
 from .config import EngineConfig
 from .idm import csr_expand, idm_acceleration
-from .kernels import (entry_conflicts, insert_vehicles, junction_blocked, lane_rear_space, link_min_rear, lookahead,
+from .kernels import (entry_conflicts, insert_vehicles, junction_blocked, lane_rear_space, link_members, lookahead,
                       tl_phases, transitions)
 from .metrics import MetricsRecorder
 
@@ -78,6 +78,7 @@ class Engine:
         self.committed = np.zeros(n, bool)  # RV past the point where it can still stop
         self.hold = np.zeros(n)  # s held stopped under a Stop command in the current zone
         self.rv_conflict = np.zeros(n, bool)  # set on entering a junction with a conflict
+        self.entered_go = np.zeros(n, bool)  # RV inside a controlled junction it entered on Go
         types = [c.rv if rv else c.hv for rv in self.is_rv.tolist()] if n else []
         self.length = np.array([t.length for t in types], dtype=np.float64)
         self.min_gap = np.array([t.min_gap for t in types], dtype=np.float64)
@@ -93,6 +94,15 @@ class Engine:
         self._rv_mode = c.junction_mode == "rv"
         self._signal_mode = c.junction_mode == "signal"
         self._xing_line_padded = np.r_[routes.xing_line, _INF]  # index -1: no crossing left
+        # links with an internal junction (SUMO's cont="1", internal lane split in two):
+        # the first internal lane ends at the wait point where a turn waits inside
+        first = g.link_first_lane
+        nxt = np.where(first >= 0, g.lane_next[np.maximum(first, 0)], -1)
+        cont = (first >= 0) & (nxt >= 0) & g.lane_internal[np.maximum(nxt, 0)]
+        self._wait_lane = np.where(cont, first, -1).astype(np.int32)
+        self._link_wait = np.where(cont, g.lane_length[np.maximum(first, 0)], _INF)
+        self._lane_is_wait = np.zeros(g.n_lanes, bool)
+        self._lane_is_wait[first[cont]] = True
         self.metrics = MetricsRecorder(self)
         self._requests = np.zeros(0, np.int64)
         self.last_entries = _empty_entries()
@@ -234,20 +244,40 @@ class Engine:
             g.n_edges, g.link_first_lane, lane_rear, lane_rear_speed, rear_space, c.max_lookahead_lanes)
         gap[fi] = gap_f
         lead_v[fi] = lead_f
-        # --- junction decisions for front vehicles on normal lanes ---------------------
-        stop_dist = np.full(len(act), _INF)  # distance to a line the vehicle must halt at
-        on_normal = ~g.lane_internal[lane[fi]]
-        dec = np.flatnonzero(on_normal & (first_link >= 0))
-        entries_forced = np.zeros(0, np.int64)
-        if len(dec):
-            dv_ = fv[dec]
-            link = first_link[dec]
-            d_line = g.lane_length[self.lane[dv_]] - self.pos[dv_]
-            exit_to = np.where(exit_lane[dec] >= 0, exit_lane[dec], g.link_to_lane[link])
-            blocked, forced = self._junction_blocked(act, dv_, link, d_line, exit_to, fv, app_link, app_dist,
-                                                     lane_rear, lane_rear_speed)
-            stop_dist[fi[dec[blocked]]] = d_line[blocked]
-            entries_forced = dv_[forced]
+        # --- junction decisions ----------------------------------------------------------
+        # At the line of each of the next two links on a front vehicle's way (not only the
+        # first: over a short lane, or from inside a small junction, the next line is within
+        # braking distance and must be decided now, or the vehicle would be carried through
+        # it unchecked), and at the wait point of a link with an internal junction.
+        stop_dist = np.full(len(act), _INF)  # distance to a point the vehicle must halt at
+        rows, slot_j = np.nonzero(app_link >= 0)
+        link = app_link[rows, slot_j]
+        first = (slot_j == 0) & (exit_lane[rows] >= 0)
+        exit_to = np.where(first, exit_lane[rows], g.link_to_lane[link])
+        d_line = app_dist[rows, slot_j]
+        # wait points: of the link a vehicle is in (on its first internal lane), and of
+        # the links ahead (so that it brakes in time to halt there)
+        inside = np.flatnonzero(self._lane_is_wait[lane[fi]])
+        ahead = np.flatnonzero(np.isfinite(self._link_wait[link]))
+        w_row = np.r_[inside, rows[ahead]]
+        w_link = np.r_[g.lane_link[lane[fi[inside]]], link[ahead]]
+        w_d_link = np.r_[-pos[fi[inside]], d_line[ahead]]  # distance to the link's start
+        n_line = len(rows)
+        e_row = np.r_[rows, w_row]
+        if len(e_row):
+            e_link = np.r_[link, w_link].astype(np.int64)
+            wait_at = self._link_wait[e_link]
+            at_wait = np.r_[np.zeros(n_line, bool), np.ones(len(w_row), bool)]
+            d_link = np.r_[d_line, w_d_link]
+            d_stop = np.where(at_wait, d_link + wait_at, d_link)
+            cross_lo = np.where(at_wait, wait_at, 0.0)
+            cross_hi = np.where(at_wait, _INF, wait_at)
+            exit_all = np.r_[exit_to, g.link_to_lane[w_link]].astype(np.int64)
+            blocked, forced = self._junction_blocked(act, fv[e_row], e_link, d_stop, d_link, cross_lo, cross_hi,
+                                                     at_wait, exit_all, fv, app_link, app_dist, lane_rear,
+                                                     lane_rear_speed)
+            np.minimum.at(stop_dist, fi[e_row[blocked]], d_stop[blocked])
+            entries_forced = np.unique(fv[e_row[forced]])
             self.committed[entries_forced] = True
             self.metrics.forced_commits += int(len(entries_forced))
         # RVs told to Stop halt at the controlled line even from upstream lanes
@@ -274,28 +304,33 @@ class Engine:
         self.pos[act] = pos + v_new * dt
         self._transitions(act)
 
-    def _junction_blocked(self, act, veh, link, d_line, exit_to, app_veh, app_link, app_dist, lane_rear,
-                          lane_rear_speed):
-        """For front vehicles ``veh`` about to use ``link``: (blocked, forced commit).
+    def _junction_blocked(self, act, veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exit_to, app_veh,
+                          app_link, app_dist, lane_rear, lane_rear_speed):
+        """For decisions of front vehicles ``veh`` on ``link``: (blocked, forced commit).
 
         The rules are documented on :func:`kernels.junction_blocked`.
         """
         g, c = self.graph, self.config
-        sig = np.full(len(veh), -1, np.int8)
-        if self._signal_mode:
-            tl = g.link_tl[link]
-            has = tl >= 0
-            if has.any():
-                phase = tl_phases(self.time, g.tl_offset, g.tl_phase_ptr, g.phase_duration)
-                sig[has] = g.phase_signal[phase[tl[has]], g.link_tl_index[link[has]]]
-        min_rear = link_min_rear(act, self.lane, self.pos, self.length, g.lane_internal, g.lane_link,
-                                 g.lane_link_offset, g.n_links)
+        link_sig = self._link_signals()
+        mem_ptr, members = link_members(act, self.lane, g.lane_internal, g.lane_link, g.n_links)
         return junction_blocked(
-            veh, link, d_line, exit_to, app_veh, app_link, app_dist, sig, self.speed, self.accel, self.decel, self.emergency, self.length,
-            self.min_gap, self.is_rv, self.rv_cmd, self.committed, self._link_ctrl, lane_rear, lane_rear_speed,
-            min_rear, g.foe_ptr, g.foe_link, g.foe_yield, g.foe_cross_self, g.foe_cross_other, g.foe_reverse,
-            g.n_links, self.dt,
-            c.gap_acceptance, c.approach_horizon, c.keep_clear, self._rv_mode)
+            veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exit_to, app_veh, app_link, app_dist,
+            link_sig[link], link_sig, self.lane, self.pos, self.speed, self.accel, self.decel, self.emergency,
+            self.length, self.min_gap, self.is_rv, self.rv_cmd, self.committed, self.entered_go, self._link_ctrl,
+            lane_rear, lane_rear_speed, self._wait_lane, self._link_wait, mem_ptr, members, g.lane_link_offset,
+            g.lane_link, g.foe_ptr,
+            g.foe_link, g.foe_yield, g.foe_cross_self, g.foe_cross_other, g.foe_reverse, g.n_links, self.dt,
+            c.gap_acceptance, c.approach_horizon, c.keep_clear, self._rv_mode, c.waiting_speed)
+
+    def _link_signals(self) -> np.ndarray:
+        """Signal code of every link now; -1 for links without a signal (or not in signal mode)."""
+        g = self.graph
+        out = np.full(g.n_links, -1, np.int8)
+        if self._signal_mode:
+            has = g.link_tl >= 0
+            if has.any():
+                out[has] = self._signal_state(g.link_tl[has], g.link_tl_index[has])
+        return out
 
     def _signal_state(self, tl: np.ndarray, tl_index: np.ndarray) -> np.ndarray:
         g = self.graph
@@ -325,13 +360,15 @@ class Engine:
     def _on_junction_entry(self, veh: np.ndarray, link: np.ndarray) -> None:
         """Conflicts, passages and RV release for vehicles that entered a junction link."""
         g = self.graph
-        conflict = entry_conflicts(veh, link, self.active, self.lane, self.pos, self.speed, self.length, g.lane_internal,
-                                   g.lane_link, g.lane_link_offset, g.foe_ptr, g.foe_link, g.foe_cross_other, g.n_links,
-                                   self.config.waiting_speed)
         junction = g.link_junction[link]
         ctrl = self._link_ctrl[link]
         rv_go = self.is_rv[veh] & (self.rv_cmd[veh] == GO) | self.committed[veh]
+        mem_ptr, members = link_members(self.active, self.lane, g.lane_internal, g.lane_link, g.n_links)
+        conflict = entry_conflicts(veh, link, rv_go & (ctrl >= 0), self.lane, self.pos, self.speed, self.length, g.lane_link_offset,
+                                   g.lane_link, mem_ptr, members, g.foe_ptr, g.foe_link, g.foe_cross_self,
+                                   g.foe_cross_other, self._link_wait, self.entered_go, self.config.waiting_speed)
         self.rv_conflict[veh] = conflict & self.is_rv[veh]
+        self.entered_go[veh] = rv_go & (ctrl >= 0)
         self.metrics.record_conflicts(junction, conflict, rv_go & conflict)
         # passages through controlled intersections
         x = self.xing[veh]

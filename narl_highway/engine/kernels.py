@@ -198,18 +198,39 @@ def transitions(act, t_end, state, lane, pos, k, arrive_time, length, route_base
 
 
 @njit(cache=True)
-def link_min_rear(act, lane, pos, length, lane_internal, lane_link, lane_link_offset, n_links):
-    """Per link: the rearmost rear bumper (distance along the link) of the vehicles inside."""
-    out = np.full(n_links, np.inf)
+def link_members(act, lane, lane_internal, lane_link, n_links):
+    """The vehicles inside each junction link, as CSR: ``members[ptr[k]:ptr[k + 1]]``."""
+    count = np.zeros(n_links + 1, np.int64)
+    for i in range(act.shape[0]):
+        ln = lane[act[i]]
+        if ln >= 0 and lane_internal[ln]:
+            count[lane_link[ln] + 1] += 1
+    ptr = np.cumsum(count)
+    fill = ptr[:-1].copy()
+    members = np.empty(ptr[-1], np.int64)
     for i in range(act.shape[0]):
         v = act[i]
         ln = lane[v]
         if ln >= 0 and lane_internal[ln]:
-            r = lane_link_offset[ln] + pos[v] - length[v]
-            lk = lane_link[ln]
-            if r < out[lk]:
-                out[lk] = r
-    return out
+            members[fill[lane_link[ln]]] = v
+            fill[lane_link[ln]] += 1
+    return ptr, members
+
+
+@njit(cache=True)
+def _threat(o, cross, lane, pos, speed, length, lane_link_offset, lane_link, link_wait, entered_go, waiting_speed):
+    """Is vehicle ``o`` (inside a link) short of clearing the point ``cross`` (m along its
+    link) and a threat there: moving, or already over the point? A vehicle standing
+    still before the point (a turn waiting inside the junction) yields; it is not one,
+    nor is one still short of its wait point when the point lies beyond it (it yields
+    there), unless it is an RV that entered on Go (it does not wait)."""
+    front = lane_link_offset[lane[o]] + pos[o]
+    if front - length[o] >= cross:
+        return False
+    w = link_wait[lane_link[lane[o]]]
+    if cross >= w and front <= w + 0.1 and not entered_go[o]:
+        return False
+    return front >= cross - 0.5 or speed[o] >= waiting_speed
 
 
 @njit(cache=True)
@@ -234,21 +255,32 @@ def tl_phases(time, tl_offset, tl_phase_ptr, phase_duration):
 
 
 @njit(cache=True)
-def junction_blocked(veh, link, d_line, exit_to, app_veh, app_link, app_dist, sig, speed, accel, decel, emergency, length, min_gap, is_rv, rv_cmd,
-                     committed, link_ctrl, lane_rear, lane_rear_speed, min_rear, foe_ptr, foe_link, foe_yield,
-                     foe_cross_self, foe_cross_other, foe_reverse, n_links, dt, gap_acceptance, approach_horizon, keep_clear, rv_mode):
-    """Must each front vehicle ``veh`` halt at its line instead of entering ``link``?
+def junction_blocked(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exit_to, app_veh, app_link, app_dist,
+                     sig, link_sig, lane, pos, speed, accel, decel, emergency, length, min_gap, is_rv, rv_cmd,
+                     committed, entered_go, link_ctrl, lane_rear, lane_rear_speed, wait_lane, link_wait, mem_ptr,
+                     members, lane_link_offset, lane_link, foe_ptr, foe_link, foe_yield, foe_cross_self, foe_cross_other, foe_reverse,
+                     n_links, dt, gap_acceptance, approach_horizon, keep_clear, rv_mode, waiting_speed):
+    """Must each vehicle ``veh`` halt instead of going on into ``link``?
 
-    Rules (DESIGN.md section 3): a red signal, or yellow when it can still stop, halts it;
-    a major green lets it go unless a foe inside the junction has not cleared the crossing
-    point; otherwise (minor green, stop sign, no signal: ``sig`` < 0 or the minor codes)
-    it also yields to a priority foe that arrives at its line less than ``gap_acceptance``
-    s after this vehicle, accelerating from its speed, has cleared the crossing point (SUMO's
-    minor-link time gap, ``jmTimegapMinor``, is 1 s). The exit
-    lane must have room (keep clear). In rv mode an RV's Go overrides all of this, a Stop
-    halts it unless it cannot stop comfortably (a forced commit). A vehicle that cannot
-    stop even at emergency deceleration goes on. Of two vehicles about to enter foe links
-    in this step, the one that must yield (between equals: the larger slot) waits.
+    An entry is a decision at a stop line (``at_wait`` False: ``d_stop`` = ``d_link`` = the
+    distance to the line) or, for a link with an internal junction (SUMO's ``cont``), at
+    its wait point inside (``at_wait``: ``d_stop`` to the wait point, ``d_link`` <= 0).
+    Only the foes whose crossing point lies in [``cross_lo``, ``cross_hi``) along the
+    link are judged there: a left turn yields at the line to the paths it crosses before
+    its wait point and at the wait point to the rest (so it enters and waits inside, as
+    in SUMO).
+
+    Rules (DESIGN.md section 3): a red signal, or yellow when it can still stop, halts it
+    at the line; a major green lets it go unless a foe inside the junction is a threat
+    short of the crossing point; otherwise (minor green, no signal) it also yields to a
+    priority foe that arrives at its line (foes held by a red are not counted) less than
+    ``gap_acceptance`` s after this vehicle, accelerating from its speed, has cleared the
+    crossing point. At a line, the exit lane and (for a cont link) the room before the
+    wait point must be free (keep clear). In rv mode an RV's Go overrides all of this
+    (also at the wait point of the link it entered on Go), a Stop halts it at the line
+    unless it cannot stop comfortably (a forced commit). A vehicle that cannot stop even
+    at emergency deceleration goes on. Of two vehicles about to enter foe links in this
+    step, the one that must yield (between equals: the larger slot) waits.
     Returns (blocked, forced).
     """
     n = veh.shape[0]
@@ -256,9 +288,6 @@ def junction_blocked(veh, link, d_line, exit_to, app_veh, app_link, app_dist, si
     forced = np.zeros(n, np.bool_)
     hopeless = np.zeros(n, np.bool_)
     override = np.zeros(n, np.bool_)  # RV Go or forced commit: never arbitrated away
-    eta = np.empty(n)
-    for i in range(n):
-        eta[i] = d_line[i] / max(speed[veh[i]], 1.0)
     link_eta = np.full(n_links, np.inf)
     for i in range(app_veh.shape[0]):
         v = speed[app_veh[i]]
@@ -274,65 +303,96 @@ def junction_blocked(veh, link, d_line, exit_to, app_veh, app_link, app_dist, si
         lk = link[i]
         occ = False
         yld = False
+        hi = cross_hi[i]
+        if not at_wait[i] and hi < np.inf:
+            # a vehicle that cannot halt at the wait point (or would pass it in this
+            # step) judges all its foes at the line
+            reach = d_stop[i] + hi
+            if v * v / (2.0 * decel[x]) > reach - 0.5 or (v + accel[x] * dt) * dt >= reach:
+                hi = np.inf
         for r in range(foe_ptr[lk], foe_ptr[lk + 1]):
+            cs = foe_cross_self[r]
+            if cs < cross_lo[i] or cs >= hi:
+                continue
             f = foe_link[r]
-            if min_rear[f] < foe_cross_other[r]:
-                occ = True
-            if foe_yield[r]:
+            if not occ:
+                for m in range(mem_ptr[f], mem_ptr[f + 1]):
+                    if _threat(members[m], foe_cross_other[r], lane, pos, speed, length, lane_link_offset, lane_link,
+                               link_wait, entered_go, waiting_speed):
+                        occ = True
+                        break
+            if foe_yield[r] and not yld and link_sig[f] != SIG_RED:
                 # time to reach and clear the crossing point, accelerating from v
-                dist = d_line[i] + foe_cross_self[r] + length[x]
+                dist = max(d_link[i] + cs, 0.0) + length[x]
                 t_clear = (-v + np.sqrt(v * v + 2.0 * accel[x] * dist)) / accel[x]
                 if link_eta[f] < t_clear + gap_acceptance:
                     yld = True
         b = occ or yld
         s = sig[i]
         if s >= 0:
-            can_stop = v * v / (2.0 * decel[x]) <= d_line[i] + 0.5
-            if s == SIG_RED or (s == SIG_YELLOW and can_stop):
+            can_stop = v * v / (2.0 * decel[x]) <= d_stop[i] + 0.5
+            if at_wait[i]:
+                if s == SIG_GREEN_MAJOR:
+                    b = occ
+            elif s == SIG_RED or (s == SIG_YELLOW and can_stop):
                 b = True
             elif s == SIG_GREEN_MAJOR or s == SIG_YELLOW:
                 b = occ
-        if keep_clear:
+        if keep_clear and not at_wait[i]:
             to = exit_to[i]
             if lane_rear[to] < length[x] + 0.5 * min_gap[x] and lane_rear_speed[to] < 1.0:
                 b = True
+            wl = wait_lane[lk]
+            if wl >= 0 and lane_rear[wl] < length[x] + min_gap[x] and lane_rear_speed[wl] < 1.0:
+                b = True
         if rv_mode and is_rv[x] and link_ctrl[lk] >= 0:
-            cmd = rv_cmd[x]
-            if cmd == GO or committed[x]:
-                b = False
-                override[i] = True
-            elif cmd == STOP:
-                if v * v / (2.0 * decel[x]) > d_line[i] + 0.5:
-                    forced[i] = True
-                    override[i] = True
+            if at_wait[i]:
+                if entered_go[x]:
                     b = False
-                else:
-                    b = True
-        if b and v * v / (2.0 * emergency[x]) > d_line[i] + 0.5:
+                    override[i] = True
+            else:
+                cmd = rv_cmd[x]
+                if cmd == GO or committed[x]:
+                    b = False
+                    override[i] = True
+                elif cmd == STOP:
+                    if v * v / (2.0 * decel[x]) > d_stop[i] + 0.5:
+                        forced[i] = True
+                        override[i] = True
+                        b = False
+                    else:
+                        b = True
+        if b and v * v / (2.0 * emergency[x]) > d_stop[i] + 0.5:
             hopeless[i] = True
             b = False
         blocked[i] = b
-    # same-step arbitration between vehicles about to enter foe links
+    # same-step arbitration between vehicles about to enter foe links, or to move on
+    # from a wait point, in this step
     link_owner = np.full(n_links, -1, np.int64)
+    wait_owner = np.full(n_links, -1, np.int64)
     entering = np.zeros(n, np.bool_)
     for i in range(n):
         x = veh[i]
-        if not blocked[i] and d_line[i] <= (speed[x] + accel[x] * dt) * dt + 0.1:  # Euler: x += v_new dt
+        if not blocked[i] and d_stop[i] <= (speed[x] + accel[x] * dt) * dt + 0.1:  # Euler: x += v_new dt
             entering[i] = True
-            link_owner[link[i]] = i
+            if at_wait[i]:
+                wait_owner[link[i]] = i
+            else:
+                link_owner[link[i]] = i
     lose = np.zeros(n, np.bool_)
     for i in range(n):
         if not entering[i] or override[i]:
             continue
         lk = link[i]
         for r in range(foe_ptr[lk], foe_ptr[lk + 1]):
-            o = link_owner[foe_link[r]]
-            if o < 0 or o == i:
-                continue
-            rev = foe_reverse[r]
-            other_yields = foe_yield[rev] if rev >= 0 else False
-            if foe_yield[r] or (not other_yields and veh[i] > veh[o]):
-                lose[i] = True
+            for o in (link_owner[foe_link[r]], wait_owner[foe_link[r]]):
+                if o < 0 or o == i:
+                    continue
+                rev = foe_reverse[r]
+                other_yields = foe_yield[rev] if rev >= 0 else False
+                if foe_yield[r] or (not other_yields and veh[i] > veh[o]):
+                    lose[i] = True
+            if lose[i]:
                 break
     for i in range(n):
         if lose[i] and not hopeless[i]:
@@ -341,36 +401,25 @@ def junction_blocked(veh, link, d_line, exit_to, app_veh, app_link, app_dist, si
 
 
 @njit(cache=True)
-def entry_conflicts(veh, link, act, lane, pos, speed, length, lane_internal, lane_link, lane_link_offset, foe_ptr,
-                    foe_link, foe_cross_other, n_links, waiting_speed):
+def entry_conflicts(veh, link, go, lane, pos, speed, length, lane_link_offset, lane_link, mem_ptr, members, foe_ptr,
+                    foe_link, foe_cross_self, foe_cross_other, link_wait, entered_go, waiting_speed):
     """For vehicles that just entered ``link``: is a vehicle on a foe link inside the
     junction and short of clearing the crossing point, and a threat there (moving, or
     already over the point)? A foe standing still before the crossing point (a left turn
-    waiting inside the junction, as in SUMO) yields and is not a conflict."""
-    count = np.zeros(n_links + 1, np.int64)
-    for i in range(act.shape[0]):
-        ln = lane[act[i]]
-        if ln >= 0 and lane_internal[ln]:
-            count[lane_link[ln] + 1] += 1
-    ptr = np.cumsum(count)
-    fill = ptr[:-1].copy()
-    members = np.empty(ptr[-1], np.int64)
-    for i in range(act.shape[0]):
-        v = act[i]
-        ln = lane[v]
-        if ln >= 0 and lane_internal[ln]:
-            members[fill[lane_link[ln]]] = v
-            fill[lane_link[ln]] += 1
+    waiting inside the junction, as in SUMO) yields and is not a conflict; nor are the
+    paths the entering vehicle crosses beyond its own wait point (``link_wait``, inf
+    without one): it yields to those there, unless it enters on Go (``go``: an RV that
+    does not wait)."""
     out = np.zeros(veh.shape[0], np.bool_)
     for e in range(veh.shape[0]):
         lk = link[e]
         for r in range(foe_ptr[lk], foe_ptr[lk + 1]):
+            if foe_cross_self[r] >= link_wait[lk] and not go[e]:
+                continue
             f = foe_link[r]
-            cross = foe_cross_other[r]
-            for m in range(ptr[f], ptr[f + 1]):
-                o = members[m]
-                front = lane_link_offset[lane[o]] + pos[o]
-                if front - length[o] < cross and (front >= cross - 0.5 or speed[o] >= waiting_speed):
+            for m in range(mem_ptr[f], mem_ptr[f + 1]):
+                if _threat(members[m], foe_cross_other[r], lane, pos, speed, length, lane_link_offset, lane_link,
+                           link_wait, entered_go, waiting_speed):
                     out[e] = True
                     break
             if out[e]:
