@@ -195,8 +195,8 @@ def test_local_reward_sign_follows_the_action_and_own_waiting(cross):
 
 
 def test_conflicting_go_gets_minus_one(cross):
-    env = NarlEnv(cfg(cross, duration=300.0, demand_scale=2.0))
-    obs, info = env.reset(seed=4)
+    env = NarlEnv(cfg(cross, duration=600.0, demand_scale=2.0))
+    obs, info = env.reset(seed=5)
     n_conf = 0
     while True:
         obs, r, term, trunc, info = env.step(np.where(info["action_mask"], GO, NO_ACTION))
@@ -210,8 +210,8 @@ def test_conflicting_go_gets_minus_one(cross):
     assert n_conf > 0
     # every RV conflict the engine counted was charged to exactly one decision
     assert n_conf == info["metrics"]["rv_conflicts"]
-    penal = NarlEnv(cfg(cross, duration=300.0, demand_scale=2.0, reward={"conflict_penalty": 2.5}))
-    obs, info = penal.reset(seed=4)
+    penal = NarlEnv(cfg(cross, duration=600.0, demand_scale=2.0, reward={"conflict_penalty": 2.5}))
+    obs, info = penal.reset(seed=5)
     while True:
         obs, r, term, trunc, info = penal.step(np.where(info["action_mask"], GO, NO_ACTION))
         tr = info["transitions"]

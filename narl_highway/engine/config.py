@@ -13,8 +13,8 @@ class EngineConfig:
     junction_mode: str = "signal"  # signal | priority | rv, for the controlled intersections
     control_zone_length: float = DEFAULT_CONTROL_ZONE_LENGTH  # m before each controlled stop line
     waiting_speed: float = WAITING_SPEED_THRESHOLD  # m/s
-    gap_acceptance: float = 2.5  # s: a yielding vehicle enters only if priority foes arrive at least this long after it has cleared the crossing point
-    approach_horizon: float = 100.0  # m: vehicles farther from a link are not counted as approaching it
+    gap_acceptance: float = 1.0  # s: a yielding vehicle enters only if priority foes arrive at least this long after it has cleared the crossing point (SUMO jmTimegapMinor)
+    approach_horizon: float = 200.0  # m: vehicles farther from a link are not counted as approaching it (at 19 m/s: 10 s, more than a minor-road vehicle needs to clear two major streams)
     depart_speed: float = 0.0  # m/s at insertion (SUMO's default departSpeed=0)
     stop_line_margin: float = 0.3  # m: vehicles halt this far before a stop line
     keep_clear: bool = True  # do not enter a junction whose exit lane has no room

@@ -12,7 +12,7 @@ Simplifications against SUMO (documented in the README): no lane changing on an 
 vehicle picks, when it enters an edge, the lane with the most free space among those
 that connect to its next edge; vehicles decide to enter a junction at the stop line
 (left turns do not wait inside the junction); right of way sees, for each lane-front
-vehicle, the first two junction links on its way within ``approach_horizon``.
+vehicle, the first few junction links on its way within ``approach_horizon``.
 """
 from __future__ import annotations
 
@@ -189,7 +189,7 @@ class Engine:
         insert_vehicles(cand, self.time, self.config.depart_speed, self.state, self.lane, self.pos, self.speed, self.k,
                         self.insert_time, self.length, self.min_gap, self.speed_factor, self.route_base,
                         self.route_len, r.edges, g.edge_lane_ptr, g.edge_lanes, g.lane_passenger, g.lane_speed,
-                        g.conn_key, g.n_edges, self._lane_rear_space())
+                        g.conn_key, g.conn_to_lane, g.n_edges, self._lane_rear_space())
 
     def _lane_rear_space(self) -> np.ndarray:
         """Per lane: free length from its start to the rearmost vehicle's rear (lane length if empty)."""
@@ -240,12 +240,12 @@ class Engine:
         rear_space = np.minimum(lane_rear, g.lane_length)
         gap_f, lead_f, first_link, exit_lane, app_link, app_dist = lookahead(
             fv, lane[fi], pos[fi], self.k[fv], horizon, self.route_base, self.route_len, r.edges, g.lane_internal,
-            g.lane_next, g.lane_length, g.lane_passenger, g.edge_lane_ptr, g.edge_lanes, g.conn_key, g.conn_link,
-            g.n_edges, g.link_first_lane, lane_rear, lane_rear_speed, rear_space, c.max_lookahead_lanes)
+            g.lane_next, g.lane_length, g.lane_passenger, g.edge_lane_ptr, g.edge_lanes, g.conn_key, g.conn_to_lane,
+            g.conn_link, g.n_edges, g.link_first_lane, lane_rear, lane_rear_speed, rear_space, c.max_lookahead_lanes)
         gap[fi] = gap_f
         lead_v[fi] = lead_f
         # --- junction decisions ----------------------------------------------------------
-        # At the line of each of the next two links on a front vehicle's way (not only the
+        # At the line of each of the next links on a front vehicle's way (not only the
         # first: over a short lane, or from inside a small junction, the next line is within
         # braking distance and must be decided now, or the vehicle would be carried through
         # it unchecked), and at the wait point of a link with an internal junction.
@@ -319,7 +319,7 @@ class Engine:
             self.length, self.min_gap, self.is_rv, self.rv_cmd, self.committed, self.entered_go, self._link_ctrl,
             lane_rear, lane_rear_speed, self._wait_lane, self._link_wait, mem_ptr, members, g.lane_link_offset,
             g.lane_link, g.foe_ptr,
-            g.foe_link, g.foe_yield, g.foe_cross_self, g.foe_cross_other, g.foe_reverse, g.n_links, self.dt,
+            g.foe_link, g.foe_yield, g.foe_cross_self, g.foe_cross_other, g.n_links, self.dt,
             c.gap_acceptance, c.approach_horizon, c.keep_clear, self._rv_mode, c.waiting_speed)
 
     def _link_signals(self) -> np.ndarray:
@@ -352,8 +352,8 @@ class Engine:
         g, r = self.graph, self.routes
         veh, link = transitions(act, self.time + self.dt, self.state, self.lane, self.pos, self.k, self.arrive_time,
                                 self.length, self.route_base, self.route_len, r.edges, g.lane_internal, g.lane_next,
-                                g.lane_length, g.lane_passenger, g.edge_lane_ptr, g.edge_lanes, g.conn_key, g.conn_link,
-                                g.n_edges, g.link_first_lane, self._lane_rear_space())
+                                g.lane_length, g.lane_passenger, g.edge_lane_ptr, g.edge_lanes, g.conn_key, g.conn_to_lane,
+                                g.conn_link, g.n_edges, g.link_first_lane, self._lane_rear_space())
         if len(veh):
             self._on_junction_entry(veh, link)
 

@@ -12,6 +12,12 @@ from numba import njit
 from ..network.lanegraph import SIG_GREEN_MAJOR, SIG_RED, SIG_YELLOW
 from ..semantics import GO, STOP
 
+#: junction links recorded per vehicle along its way (within the look-ahead horizon):
+#: each is decided at its line now (over short lanes and small junctions, the third line
+#: ahead can be within braking distance at arterial speeds) and announces the vehicle's
+#: arrival to right of way there
+APPROACH_LINKS = 4
+
 
 @njit(cache=True)
 def _find_connection(conn_key, key):
@@ -23,12 +29,12 @@ def _find_connection(conn_key, key):
 
 @njit(cache=True)
 def lookahead(fv, lane0, pos0, k0, horizon, route_base, route_len, route_edges, lane_internal, lane_next,
-              lane_length, lane_passenger, edge_lane_ptr, edge_lanes, conn_key, conn_link, n_edges, link_first_lane,
-              lane_rear, lane_rear_speed, rear_space, max_depth):
+              lane_length, lane_passenger, edge_lane_ptr, edge_lanes, conn_key, conn_to_lane, conn_link, n_edges,
+              link_first_lane, lane_rear, lane_rear_speed, rear_space, max_depth):
     """For lane-front vehicles ``fv``: the gap to the first vehicle ahead on the lanes of
     their route (inf if none within ``horizon``), its speed, the junction link they take
     at the end of their current lane (-1 when on an internal lane or at route end), and
-    the lane they will take after that link (-1 if not reached), and the first two links
+    the lane they will take after that link (-1 if not reached), and the first ``APPROACH_LINKS`` links
     on their way with the distance to each (for the approach times of right of way).
 
     Leaving a junction, the walk continues on the lane :func:`choose_lane` will pick
@@ -42,8 +48,9 @@ def lookahead(fv, lane0, pos0, k0, horizon, route_base, route_len, route_edges, 
     # up to two junction links met along the way, with the distance to their entry:
     # what this vehicle is approaching (right of way must see vehicles upstream of a
     # short lane, not only those on the lane that feeds the link)
-    app_link = np.full((n, 2), -1, np.int32)
-    app_dist = np.full((n, 2), np.inf)
+    app_link = np.full((n, APPROACH_LINKS), -1, np.int32)
+    app_dist = np.full((n, APPROACH_LINKS), np.inf)
+    n_app = np.zeros(n, np.int64)
     for i in range(n):
         v = fv[i]
         cur = lane0[i]
@@ -55,7 +62,7 @@ def lookahead(fv, lane0, pos0, k0, horizon, route_base, route_len, route_edges, 
                 if nl >= 0 and not lane_internal[nl]:
                     k += 1
                     chosen, _ = choose_lane(v, k, route_base, route_len, route_edges, edge_lane_ptr, edge_lanes,
-                                            lane_passenger, conn_key, n_edges, rear_space)
+                                            lane_passenger, conn_key, conn_to_lane, n_edges, rear_space)
                     if chosen >= 0:
                         nl = chosen
                     if exit_lane[i] < 0 and first_link[i] >= 0:
@@ -69,12 +76,10 @@ def lookahead(fv, lane0, pos0, k0, horizon, route_base, route_len, route_edges, 
                 link = conn_link[c]
                 if depth == 0:
                     first_link[i] = link
-                if app_link[i, 0] < 0:
-                    app_link[i, 0] = link
-                    app_dist[i, 0] = dist
-                elif app_link[i, 1] < 0:
-                    app_link[i, 1] = link
-                    app_dist[i, 1] = dist
+                if n_app[i] < APPROACH_LINKS:
+                    app_link[i, n_app[i]] = link
+                    app_dist[i, n_app[i]] = dist
+                    n_app[i] += 1
                 nl = link_first_lane[link]
             if nl < 0:
                 break
@@ -91,20 +96,31 @@ def lookahead(fv, lane0, pos0, k0, horizon, route_base, route_len, route_edges, 
 
 @njit(cache=True)
 def choose_lane(v, k, route_base, route_len, route_edges, edge_lane_ptr, edge_lanes, lane_passenger, conn_key,
-                n_edges, rear):
+                conn_to_lane, n_edges, rear):
     """Lane of route edge ``k`` for vehicle ``v``: among the passenger lanes connecting to
-    its next edge, the one with the most free space at its start (first on ties)."""
+    its next edge, the one with the most free space at its start (first on ties).
+
+    Preferred are lanes whose connection leads to a lane that connects onward to the edge
+    after next: SUMO's strategic lane choice, which matters before short edges (a turn
+    lane reached over a few metres is only reachable from some lanes; without this, turning
+    vehicles would queue on every lane and block the through traffic behind them)."""
     edge = route_edges[route_base[v] + k]
     nxt = route_edges[route_base[v] + k + 1] if k + 1 < route_len[v] else -1
-    best, best_space = -1, -np.inf
+    nn = route_edges[route_base[v] + k + 2] if k + 2 < route_len[v] else -1
+    best, best_space, best_tier = -1, -np.inf, 2
     for r in range(edge_lane_ptr[edge], edge_lane_ptr[edge + 1]):
         ln = edge_lanes[r]
         if not lane_passenger[ln]:
             continue
-        if nxt >= 0 and _find_connection(conn_key, np.int64(ln) * n_edges + nxt) < 0:
-            continue
-        if rear[ln] > best_space:
-            best, best_space = ln, rear[ln]
+        tier = 0
+        if nxt >= 0:
+            c = _find_connection(conn_key, np.int64(ln) * n_edges + nxt)
+            if c < 0:
+                continue
+            if nn >= 0 and _find_connection(conn_key, np.int64(conn_to_lane[c]) * n_edges + nn) < 0:
+                tier = 1
+        if tier < best_tier or (tier == best_tier and rear[ln] > best_space):
+            best, best_space, best_tier = ln, rear[ln], tier
     return best, best_space
 
 
@@ -122,7 +138,7 @@ def lane_rear_space(act, lane, pos, length, lane_length):
 @njit(cache=True)
 def insert_vehicles(cand, time_now, depart_speed, state, lane, pos, speed, k, insert_time, length, min_gap,
                     speed_factor, route_base, route_len, route_edges, edge_lane_ptr, edge_lanes, lane_passenger,
-                    lane_speed, conn_key, n_edges, rear):
+                    lane_speed, conn_key, conn_to_lane, n_edges, rear):
     """Insert due departures (``cand``, in departure order) FIFO per origin edge: a vehicle
     that finds no room blocks the ones behind it on the same edge this step."""
     blocked = np.zeros(edge_lane_ptr.shape[0] - 1, np.bool_)
@@ -133,7 +149,7 @@ def insert_vehicles(cand, time_now, depart_speed, state, lane, pos, speed, k, in
         if blocked[edge]:
             continue
         ln, space = choose_lane(v, 0, route_base, route_len, route_edges, edge_lane_ptr, edge_lanes, lane_passenger,
-                                conn_key, n_edges, rear)
+                                conn_key, conn_to_lane, n_edges, rear)
         if ln < 0 or space < length[v] + min_gap[v]:
             blocked[edge] = True
             continue
@@ -150,8 +166,8 @@ def insert_vehicles(cand, time_now, depart_speed, state, lane, pos, speed, k, in
 
 @njit(cache=True)
 def transitions(act, t_end, state, lane, pos, k, arrive_time, length, route_base, route_len, route_edges,
-                lane_internal, lane_next, lane_length, lane_passenger, edge_lane_ptr, edge_lanes, conn_key, conn_link,
-                n_edges, link_first_lane, rear):
+                lane_internal, lane_next, lane_length, lane_passenger, edge_lane_ptr, edge_lanes, conn_key, conn_to_lane,
+                conn_link, n_edges, link_first_lane, rear):
     """Carry vehicles past lane ends: into junction links (returned as entry events),
     along internal lanes, onto the next edge (choosing its lane), or off the network."""
     n_entries = 0
@@ -173,7 +189,7 @@ def transitions(act, t_end, state, lane, pos, k, arrive_time, length, route_base
                 else:
                     k[v] += 1
                     new_lane, _ = choose_lane(v, k[v], route_base, route_len, route_edges, edge_lane_ptr, edge_lanes,
-                                              lane_passenger, conn_key, n_edges, rear)
+                                              lane_passenger, conn_key, conn_to_lane, n_edges, rear)
                     if new_lane < 0:
                         new_lane = nl
                     lane[v] = new_lane
@@ -258,7 +274,7 @@ def tl_phases(time, tl_offset, tl_phase_ptr, phase_duration):
 def junction_blocked(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exit_to, app_veh, app_link, app_dist,
                      sig, link_sig, lane, pos, speed, accel, decel, emergency, length, min_gap, is_rv, rv_cmd,
                      committed, entered_go, link_ctrl, lane_rear, lane_rear_speed, wait_lane, link_wait, mem_ptr,
-                     members, lane_link_offset, lane_link, foe_ptr, foe_link, foe_yield, foe_cross_self, foe_cross_other, foe_reverse,
+                     members, lane_link_offset, lane_link, foe_ptr, foe_link, foe_yield, foe_cross_self, foe_cross_other,
                      n_links, dt, gap_acceptance, approach_horizon, keep_clear, rv_mode, waiting_speed):
     """Must each vehicle ``veh`` halt instead of going on into ``link``?
 
@@ -288,10 +304,11 @@ def junction_blocked(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exi
     forced = np.zeros(n, np.bool_)
     hopeless = np.zeros(n, np.bool_)
     override = np.zeros(n, np.bool_)  # RV Go or forced commit: never arbitrated away
+    hi_eff = cross_hi.copy()
     link_eta = np.full(n_links, np.inf)
     for i in range(app_veh.shape[0]):
         v = speed[app_veh[i]]
-        for j in range(2):
+        for j in range(app_link.shape[1]):
             lk = app_link[i, j]
             if lk >= 0 and v > 1.0 and app_dist[i, j] < approach_horizon:
                 t = app_dist[i, j] / v
@@ -310,6 +327,7 @@ def junction_blocked(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exi
             reach = d_stop[i] + hi
             if v * v / (2.0 * decel[x]) > reach - 0.5 or (v + accel[x] * dt) * dt >= reach:
                 hi = np.inf
+        hi_eff[i] = hi
         for r in range(foe_ptr[lk], foe_ptr[lk + 1]):
             cs = foe_cross_self[r]
             if cs < cross_lo[i] or cs >= hi:
@@ -317,8 +335,14 @@ def junction_blocked(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exi
             f = foe_link[r]
             if not occ:
                 for m in range(mem_ptr[f], mem_ptr[f + 1]):
-                    if _threat(members[m], foe_cross_other[r], lane, pos, speed, length, lane_link_offset, lane_link,
+                    o = members[m]
+                    if _threat(o, foe_cross_other[r], lane, pos, speed, length, lane_link_offset, lane_link,
                                link_wait, entered_go, waiting_speed):
+                        occ = True
+                        break
+                    # a foe with priority over this link (no signal here), halted inside short
+                    # of the crossing, may move on at any moment: wait for it to clear
+                    if foe_yield[r] and sig[i] < 0 and lane_link_offset[lane[o]] + pos[o] - length[o] < foe_cross_other[r]:
                         occ = True
                         break
             if foe_yield[r] and not yld and link_sig[f] != SIG_RED:
@@ -366,37 +390,56 @@ def junction_blocked(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exi
             hopeless[i] = True
             b = False
         blocked[i] = b
-    # same-step arbitration between vehicles about to enter foe links, or to move on
-    # from a wait point, in this step
-    link_owner = np.full(n_links, -1, np.int64)
-    wait_owner = np.full(n_links, -1, np.int64)
-    entering = np.zeros(n, np.bool_)
+    # same-step arbitration between vehicles about to enter foe links, or to move on from
+    # a wait point, in this step: granted one at a time in order of precedence (RV Go and
+    # forced commits, then vehicles inside moving past their wait points, then the rest;
+    # within each, those without a yield duty first; ties by slot), each only if no foe link has been
+    # granted a vehicle whose path it crosses in the range it decided for. Greedy in a
+    # fixed order, so two vehicles can never both wait for each other.
+    key = np.full(n, np.inf)
     for i in range(n):
         x = veh[i]
-        if not blocked[i] and d_stop[i] <= (speed[x] + accel[x] * dt) * dt + 0.1:  # Euler: x += v_new dt
-            entering[i] = True
-            if at_wait[i]:
-                wait_owner[link[i]] = i
-            else:
-                link_owner[link[i]] = i
-    lose = np.zeros(n, np.bool_)
-    for i in range(n):
-        if not entering[i] or override[i]:
+        v_next = speed[x] + accel[x] * dt
+        step = v_next * dt  # Euler: x += v_new dt
+        # moving past the line or wait point in this step; for a wait point also: unable to
+        # halt before it after this step (it must be granted now or brake now)
+        moving = d_stop[i] <= step + 0.1 or (at_wait[i] and d_stop[i] - step < v_next * v_next / (2.0 * decel[x]))
+        if blocked[i] or not moving:
             continue
+        yields = False
+        if sig[i] < 0 or at_wait[i]:
+            for r in range(foe_ptr[link[i]], foe_ptr[link[i] + 1]):
+                cs = foe_cross_self[r]
+                if foe_yield[r] and cs >= cross_lo[i] and cs < hi_eff[i]:
+                    yields = True
+                    break
+        else:
+            yields = sig[i] != SIG_GREEN_MAJOR
+        if override[i]:
+            rank = 0
+        elif at_wait[i] and d_link[i] <= 0.0:  # already inside the junction
+            rank = 2 if yields else 1
+        else:
+            rank = 4 if yields else 3
+        key[i] = rank * 1.0e12 + x
+    order = np.argsort(key)
+    granted = np.zeros(n_links, np.bool_)  # a vehicle was granted a move on this link
+    for q in range(n):
+        i = order[q]
+        if key[i] == np.inf:
+            break
         lk = link[i]
-        for r in range(foe_ptr[lk], foe_ptr[lk + 1]):
-            for o in (link_owner[foe_link[r]], wait_owner[foe_link[r]]):
-                if o < 0 or o == i:
-                    continue
-                rev = foe_reverse[r]
-                other_yields = foe_yield[rev] if rev >= 0 else False
-                if foe_yield[r] or (not other_yields and veh[i] > veh[o]):
-                    lose[i] = True
-            if lose[i]:
-                break
-    for i in range(n):
-        if lose[i] and not hopeless[i]:
+        lose = False
+        if not override[i]:
+            for r in range(foe_ptr[lk], foe_ptr[lk + 1]):
+                cs = foe_cross_self[r]
+                if cs >= cross_lo[i] and cs < hi_eff[i] and granted[foe_link[r]]:
+                    lose = True
+                    break
+        if lose and not hopeless[i]:
             blocked[i] = True
+        else:
+            granted[lk] = True
     return blocked, forced
 
 

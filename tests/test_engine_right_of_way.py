@@ -1,0 +1,89 @@
+"""Right of way over short lanes, turns waiting inside junctions, strategic lane choice.
+
+These are the rules that made the engine agree with SUMO per intersection on Colorado
+Springs (README, "Junction rules"); each test pins one of them down.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import nets
+from narl_highway.engine.kernels import choose_lane
+from narl_highway.network.lanegraph import SIG_RED
+from narl_highway.scenario import load_scenario
+from narl_highway.simulation import make_engine
+
+
+@pytest.fixture(scope="module")
+def cross(tmp_path_factory):
+    return nets.cross_scenario(tmp_path_factory.mktemp("cross"), rate=0.08)
+
+
+def test_no_vehicle_runs_a_red_it_could_have_stopped_for():
+    # Colorado has approach lanes of 0.2-3 m between small junctions and the signalized
+    # ones: a vehicle must decide for a signal's line before it reaches the short lanes,
+    # or it is carried through on red. The only red entries left are vehicles that could
+    # not stop comfortably any more when the light turned red (yellow runners).
+    eng = make_engine("colorado_springs", duration=400.0, seed=0, junction_mode="signal")
+    g = eng.graph
+    red_entries = entries = 0
+    while not eng.done:
+        sig = eng.signal_states()  # the signals the vehicles saw when they decided
+        act = eng.active
+        braking = dict(zip(act.tolist(), (eng.speed[act] ** 2 / (2 * eng.decel[act])).tolist()))
+        to_line = dict(zip(act.tolist(), eng._line_distance(act).tolist()))
+        eng.step()
+        link, veh = eng.last_entries["link"], eng.last_entries["vehicle"]
+        signalled = g.link_tl[link] >= 0
+        entries += int(signalled.sum())
+        for v in veh[signalled & (sig[link] == SIG_RED)].tolist():
+            red_entries += 1
+            assert braking[v] > to_line[v] - 0.5, f"vehicle {v} could have stopped {to_line[v]:.1f} m before the line"
+    assert entries > 1000
+    assert red_entries <= 0.002 * entries
+
+
+def test_left_turns_wait_inside_the_junction_at_the_internal_junction(cross):
+    # netgenerate's cross has internal junctions (SUMO cont links) on the left turns:
+    # a left turn enters, halts at the wait point before the oncoming paths, and goes on
+    # when they are clear; HV only, this never creates a conflict or a collision
+    eng = make_engine(cross, duration=900.0, seed=5, junction_mode="priority")
+    g = eng.graph
+    waiting_inside = 0
+    while not eng.done:
+        eng.step()
+        act = eng.active
+        lane = eng.lane[act]
+        first_part = eng._lane_is_wait[lane]
+        stopped = eng.speed[act] < 0.1
+        waiting_inside += int((first_part & stopped).sum())
+        assert not eng.collisions_now().any()
+    s = eng.metrics.summary()
+    assert waiting_inside > 0
+    assert s["conflicts_controlled"] == 0 and s["collisions"] == 0
+    assert s["arrived"] > 0.8 * s["inserted"]
+    assert np.isfinite(eng._link_wait).sum() > 0
+
+
+def test_strategic_lane_choice_before_a_short_edge():
+    # 978613913#0 (42.7 m, 5 lanes) feeds the 0.8 m edge 978613913#1, whose lane 4 alone
+    # turns left into 1318569357: a left-turner must take lane 4 already on #0, or it
+    # queues on a through lane and blocks the through traffic behind it
+    sc = load_scenario("colorado_springs")
+    g = sc.lane_graph("signalized")
+    e = g.edge_index()
+    route = np.array([e["978613913#0"], e["978613913#1"], e["1318569357"]], np.int32)
+    through = np.array([e["978613913#0"], e["978613913#1"], e["1318569361#0"]], np.int32)
+    lane_ids = g.lane_ids.tolist()
+    rear = g.lane_length.copy()
+    for r, want in ((route, {"978613913#0_4"}), (through, {f"978613913#0_{i}" for i in range(4)})):
+        edges = np.r_[r]
+        ln, _ = choose_lane(0, 0, np.zeros(1, np.int32), np.array([3], np.int32), edges, g.edge_lane_ptr,
+                            g.edge_lanes, g.lane_passenger, g.conn_key, g.conn_to_lane, g.n_edges, rear)
+        assert lane_ids[ln] in want
+    # with the preferred lane full, it still takes it (a through lane would not lead on)
+    rear[g.lanes_of_edge(e["978613913#0"])[-1]] = 1.0
+    ln, _ = choose_lane(0, 0, np.zeros(1, np.int32), np.array([3], np.int32), route, g.edge_lane_ptr, g.edge_lanes,
+                        g.lane_passenger, g.conn_key, g.conn_to_lane, g.n_edges, rear)
+    assert lane_ids[ln] == "978613913#0_4"
