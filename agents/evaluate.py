@@ -5,12 +5,17 @@ baseline) beside the fair-accounting figures, and PNG plots.
 Methods: ``hv_signalized`` and ``hv_unsignalized`` (all HVs), ``fcfs`` and ``always_go``
 (rule-based RVs), ``local_rl`` and ``narl`` (trained checkpoints, greedy with the noisy
 layers' mean weights). Results are appended to ``results.csv`` one run at a time (written
-atomically), so an interrupted evaluation resumes where it stopped.
+atomically), so an interrupted evaluation resumes where it stopped. ``settings.json``
+beside it records what the results depend on (scenario, duration, window, RV rate,
+demand scale, the checkpoints' sha256, the engine's junction-rule revision): resuming
+with other settings is an error naming them, never a table mixing two runs.
 """
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
+import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -66,6 +71,7 @@ class EvalArgs:
     duration: float = 1500.0  # s
     measure_last: float = 1000.0  # s at the end of each run where waiting is measured
     rv_rate: float = 0.6
+    demand_scale: float = 1.0  # multiplies every route rate of the scenario's demand (same departures for every method)
     out_dir: str = "runs/evaluate"
     device: str = "auto"
 
@@ -81,6 +87,8 @@ class EvalArgs:
                 raise FileNotFoundError(f"checkpoint for {m!r} not found: {p}")
         if not (0 < self.measure_last <= self.duration):
             raise ValueError(f"measure_last must be in (0, duration], got {self.measure_last!r}")
+        if not (isinstance(self.demand_scale, (int, float)) and math.isfinite(self.demand_scale) and self.demand_scale > 0):
+            raise ValueError(f"demand_scale must be a finite number > 0, got {self.demand_scale!r}")
         if self.backend not in ("light", "sumo"):
             raise ValueError(f"backend must be 'light' or 'sumo', got {self.backend!r}")
 
@@ -97,11 +105,11 @@ def run_one(args: EvalArgs, method: str, seed: int) -> dict:
         if args.backend == "sumo":
             from ..validation.sumo_backend import make_sumo_engine
 
-            eng = make_sumo_engine(args.scenario, duration=args.duration, seed=seed, rv_rate=rv, junction_mode=mode,
-                                   measure_start=warmup)
+            eng = make_sumo_engine(args.scenario, duration=args.duration, seed=seed, rv_rate=rv,
+                                   demand_scale=args.demand_scale, junction_mode=mode, measure_start=warmup)
         else:
-            eng = make_engine(args.scenario, duration=args.duration, seed=seed, rv_rate=rv, junction_mode=mode,
-                              measure_start=warmup)
+            eng = make_engine(args.scenario, duration=args.duration, seed=seed, rv_rate=rv,
+                              demand_scale=args.demand_scale, junction_mode=mode, measure_start=warmup)
         eng.run(make_controller(method) if method in RULES else None)
         summary = eng.metrics.summary()
         if hasattr(eng, "close"):
@@ -111,7 +119,8 @@ def run_one(args: EvalArgs, method: str, seed: int) -> dict:
 
         policy = PolicyController(args.checkpoints[method], device=args.device)
         env = make_env(TrainArgs(scenario=args.scenario, backend=args.backend, policy=POLICY_METHODS[method],
-                                 rv_rate=args.rv_rate, duration=args.duration, seed=seed, env={"warmup": warmup}))
+                                 rv_rate=args.rv_rate, duration=args.duration, seed=seed,
+                                 env={"warmup": warmup, "demand_scale": args.demand_scale}))
         policy.check_env(env)
         obs, info = env.reset(seed=seed)
         done = False
@@ -135,6 +144,7 @@ def evaluate(args: EvalArgs, progress: bool = True) -> dict:
     out = Path(args.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     csv_path = out / "results.csv"
+    check_settings(out, args)
     rows = read_rows(csv_path)
     done = {(r["method"], int(r["seed"]), r["backend"]) for r in rows}
     todo = [(m, s) for m in args.methods for s in range(args.runs) if (m, s, args.backend) not in done]
@@ -150,6 +160,36 @@ def evaluate(args: EvalArgs, progress: bool = True) -> dict:
 
 
 # -- files ------------------------------------------------------------------------------
+#: bumped when the engine's rules change what a run measures (results of an older
+#: revision are not resumed into a new table)
+ENGINE_REVISION = 2
+
+
+def settings(args: EvalArgs) -> dict:
+    """What the rows of an evaluation folder depend on (methods and backend are per row)."""
+    return {"scenario": args.scenario, "duration": args.duration, "measure_last": args.measure_last,
+            "rv_rate": args.rv_rate, "demand_scale": args.demand_scale, "engine_revision": ENGINE_REVISION,
+            "checkpoints": {m: hashlib.sha256(Path(p).read_bytes()).hexdigest()
+                            for m, p in sorted(args.checkpoints.items()) if m in args.methods}}
+
+
+def check_settings(out: Path, args: EvalArgs) -> None:
+    """Refuse to resume results made with other settings; record ours (new checkpoints add)."""
+    path = out / "settings.json"
+    mine = settings(args)
+    if path.exists():
+        old = json.loads(path.read_text())
+        diff = [k for k in mine if k != "checkpoints" and old.get(k) != mine[k]]
+        diff += [f"checkpoint {m}" for m, h in mine["checkpoints"].items() if old.get("checkpoints", {}).get(m, h) != h]
+        if diff:
+            raise ValueError(f"{out} holds results made with other settings ({', '.join(diff)}); "
+                             "use another --out-dir, or delete it to start over")
+        mine["checkpoints"] = {**old.get("checkpoints", {}), **mine["checkpoints"]}
+    elif (out / "results.csv").exists():
+        raise ValueError(f"{out}/results.csv has no settings.json (written by an older version): "
+                         "use another --out-dir, or delete it to start over")
+    atomic_write_text(path, json.dumps(mine, indent=1, sort_keys=True))
+
 def read_rows(path: Path) -> list[dict]:
     if not path.exists():
         return []
@@ -180,7 +220,8 @@ def _stats(rows, method, key):
 def results_table(rows: list[dict], args: EvalArgs) -> str:
     methods = [m for m in args.methods if any(r["method"] == m for r in rows)]
     lines = [f"Scenario `{args.scenario}`, backend `{args.backend}`, {args.runs} runs x {args.duration:g} s, "
-             f"waiting over the last {args.measure_last:g} s, RV rate {args.rv_rate:.0%} for RV methods.", "",
+             f"waiting over the last {args.measure_last:g} s, RV rate {args.rv_rate:.0%} for RV methods"
+             + (f", demand x{args.demand_scale:g}." if args.demand_scale != 1.0 else "."), "",
              "| method | waiting s (mean ± std) | paper s | vs HV-Signalized | vs HV-Unsignalized | vs Local-RL "
              "| passages | arrived | ins. queue | TTS veh-h | conflicts | collisions | forced | max hold s |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]

@@ -284,6 +284,7 @@ def evaluate(
     duration: float = 1500.0,
     measure_last: float = 1000.0,
     rv_rate: float = 0.6,
+    demand_scale: float = typer.Option(1.0, help="multiplies every route rate (same departures for every method)"),
     out_dir: Path = typer.Option(Path("runs/evaluate")),
 ):
     """The paper's protocol: a results table (markdown) and PNG plots; resumable."""
@@ -298,7 +299,7 @@ def evaluate(
     try:
         args = EvalArgs(scenario=sc_name(scenario), backend=backend, methods=tuple(methods.split(",")),
                         checkpoints=ckpts, runs=runs, duration=duration, measure_last=measure_last, rv_rate=rv_rate,
-                        out_dir=str(out_dir))
+                        demand_scale=demand_scale, out_dir=str(out_dir))
         r = run_eval(args)
     except (ValueError, FileNotFoundError) as exc:
         _fail(str(exc))

@@ -1,12 +1,13 @@
 """Training loop and evaluation protocol mechanics on a one-intersection grid."""
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import pytest
 
 from narl_highway.agents.config import RainbowConfig
-from narl_highway.agents.evaluate import EvalArgs, PolicyController, evaluate, read_rows
+from narl_highway.agents.evaluate import EvalArgs, PolicyController, evaluate, read_rows, run_one
 from narl_highway.agents.train import TrainArgs, make_env, train
 
 TINY = dict(hidden_sizes=(32, 32, 32), buffer_capacity=5000, learning_starts=64, batch_size=16,
@@ -63,5 +64,28 @@ def test_evaluate_resumes_and_reports_fair_accounting(tmp_path, one_torch_thread
     before = (tmp_path / "eval" / "results.csv").read_text()
     evaluate(args, progress=False)  # everything done: nothing re-run
     assert (tmp_path / "eval" / "results.csv").read_text() == before
+    # resuming with other settings, or another checkpoint for a method, is refused untouched
+    with pytest.raises(ValueError, match="other settings.*duration"):
+        evaluate(dataclasses.replace(args, duration=300.0), progress=False)
+    train(_args(tmp_path, iterations=2, seed=7), progress=False)
+    with pytest.raises(ValueError, match="checkpoint narl"):
+        evaluate(args, progress=False)
+    assert (tmp_path / "eval" / "results.csv").read_text() == before
     with pytest.raises(ValueError, match="needs a checkpoint"):
         EvalArgs(methods=("local_rl",)).validate()
+
+
+def test_evaluate_demand_scale_reaches_rules_and_policies(tmp_path, one_torch_thread):
+    train(_args(tmp_path, iterations=1), progress=False)
+    ckpt = {"narl": str(tmp_path / "narl" / "checkpoint.pt")}
+    passages = {}
+    for scale in (1.0, 2.0):
+        args = EvalArgs(scenario="grid-1x1", methods=("always_go", "narl"), checkpoints=ckpt, runs=1, duration=200.0,
+                        measure_last=150.0, demand_scale=scale, out_dir=str(tmp_path / "eval"))
+        args.validate()
+        for method in args.methods:
+            passages[method, scale] = run_one(args, method, 0)["passages"]
+    for method in ("always_go", "narl"):  # twice the demand on the same seed: more vehicles through
+        assert passages[method, 2.0] > 1.3 * passages[method, 1.0], passages
+    with pytest.raises(ValueError, match="demand_scale"):
+        EvalArgs(methods=("always_go",), demand_scale=0.0).validate()

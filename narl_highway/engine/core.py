@@ -10,9 +10,10 @@ all-pairs comparison.
 
 Simplifications against SUMO (documented in the README): no lane changing on an edge: a
 vehicle picks, when it enters an edge, the lane with the most free space among those
-that connect to its next edge; vehicles decide to enter a junction at the stop line
-(left turns do not wait inside the junction); right of way sees, for each lane-front
-vehicle, the first few junction links on its way within ``approach_horizon``.
+that connect to its next edge (preferring lanes that lead on to the edge after next);
+vehicles decide at junction lines and, on links with an internal junction, at its wait
+point; right of way sees, for each lane-front vehicle, the first few junction links on
+its way within ``approach_horizon``.
 """
 from __future__ import annotations
 
