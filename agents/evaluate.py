@@ -13,9 +13,7 @@ with other settings is an error naming them, never a table mixing two runs.
 from __future__ import annotations
 
 import csv
-import hashlib
 import io
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ..fileio import atomic_write_bytes, atomic_write_text
+from ..results_folder import check_settings, checkpoint_digests
 
 BASELINES = ("hv_signalized", "hv_unsignalized")
 RULES = ("fcfs", "always_go")
@@ -144,7 +143,10 @@ def evaluate(args: EvalArgs, progress: bool = True) -> dict:
     out = Path(args.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     csv_path = out / "results.csv"
-    check_settings(out, args)
+    check_settings(out, {"scenario": args.scenario, "duration": args.duration, "measure_last": args.measure_last,
+                         "rv_rate": args.rv_rate, "demand_scale": args.demand_scale,
+                         "checkpoints": checkpoint_digests({m: p for m, p in args.checkpoints.items()
+                                                            if m in args.methods})})
     rows = read_rows(csv_path)
     done = {(r["method"], int(r["seed"]), r["backend"]) for r in rows}
     todo = [(m, s) for m in args.methods for s in range(args.runs) if (m, s, args.backend) not in done]
@@ -160,36 +162,6 @@ def evaluate(args: EvalArgs, progress: bool = True) -> dict:
 
 
 # -- files ------------------------------------------------------------------------------
-#: bumped when the engine's rules change what a run measures (results of an older
-#: revision are not resumed into a new table)
-ENGINE_REVISION = 2
-
-
-def settings(args: EvalArgs) -> dict:
-    """What the rows of an evaluation folder depend on (methods and backend are per row)."""
-    return {"scenario": args.scenario, "duration": args.duration, "measure_last": args.measure_last,
-            "rv_rate": args.rv_rate, "demand_scale": args.demand_scale, "engine_revision": ENGINE_REVISION,
-            "checkpoints": {m: hashlib.sha256(Path(p).read_bytes()).hexdigest()
-                            for m, p in sorted(args.checkpoints.items()) if m in args.methods}}
-
-
-def check_settings(out: Path, args: EvalArgs) -> None:
-    """Refuse to resume results made with other settings; record ours (new checkpoints add)."""
-    path = out / "settings.json"
-    mine = settings(args)
-    if path.exists():
-        old = json.loads(path.read_text())
-        diff = [k for k in mine if k != "checkpoints" and old.get(k) != mine[k]]
-        diff += [f"checkpoint {m}" for m, h in mine["checkpoints"].items() if old.get("checkpoints", {}).get(m, h) != h]
-        if diff:
-            raise ValueError(f"{out} holds results made with other settings ({', '.join(diff)}); "
-                             "use another --out-dir, or delete it to start over")
-        mine["checkpoints"] = {**old.get("checkpoints", {}), **mine["checkpoints"]}
-    elif (out / "results.csv").exists():
-        raise ValueError(f"{out}/results.csv has no settings.json (written by an older version): "
-                         "use another --out-dir, or delete it to start over")
-    atomic_write_text(path, json.dumps(mine, indent=1, sort_keys=True))
-
 def read_rows(path: Path) -> list[dict]:
     if not path.exists():
         return []

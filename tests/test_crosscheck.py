@@ -57,6 +57,14 @@ def test_quick_end_to_end_then_resume_runs_nothing(tmp_path):
     again = cc.run_validation(args, progress=False)
     assert again["executed"] == 0 and again["complete"]
     assert (out / "results.csv").read_bytes() == before
+    # results of another engine revision are never resumed into the table
+    import json
+    settings = json.loads((out / "settings.json").read_text())
+    (out / "settings.json").write_text(json.dumps({**settings, "engine_revision": 1}))
+    with pytest.raises(ValueError, match="other settings.*engine_revision"):
+        cc.run_validation(args, progress=False)
+    (out / "settings.json").write_text(json.dumps(settings))
+    assert (out / "results.csv").read_bytes() == before
     # the CLI on the same folder: resumes, runs nothing, reports the metrics
     res = CliRunner().invoke(app, ["validate", "--quick", "--out-dir", str(out)])
     assert res.exit_code == 0, res.output

@@ -45,6 +45,7 @@ from typing import Any, Callable, Iterable, Sequence
 import numpy as np
 
 from narl_highway.fileio import atomic_write_bytes, atomic_write_text
+from narl_highway.results_folder import check_settings, checkpoint_digests
 
 __all__ = ["ValidateArgs", "QUICK", "RULE_CONTROLLERS", "HV_ONLY", "resolve_args", "preflight", "run_point",
            "run_validation", "aggregate", "agreement", "spearman", "kendall", "pearson", "write_report",
@@ -314,6 +315,8 @@ def run_validation(args: ValidateArgs, progress: bool = True, runner: Callable |
     out = Path(args.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     csv_path = out / "results.csv"
+    # scenario, duration, window, RV rate and checkpoint path are in each row's key
+    check_settings(out, {"checkpoints": checkpoint_digests(args.checkpoints)})
     rows = read_rows(csv_path)
     index = {_row_key(r): i for i, r in enumerate(rows)}
     points = args.points()
