@@ -12,15 +12,14 @@ with other settings is an error naming them, never a table mixing two runs.
 """
 from __future__ import annotations
 
-import csv
-import io
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from ..fileio import atomic_write_bytes, atomic_write_text
+from ..fileio import atomic_write_csv, atomic_write_text, read_csv
+from ..plots import pyplot, save_png
 from ..results_folder import check_settings, checkpoint_digests
 
 BASELINES = ("hv_signalized", "hv_unsignalized")
@@ -163,10 +162,7 @@ def evaluate(args: EvalArgs, progress: bool = True) -> dict:
 
 # -- files ------------------------------------------------------------------------------
 def read_rows(path: Path) -> list[dict]:
-    if not path.exists():
-        return []
-    with open(path, newline="") as fh:
-        rows = list(csv.DictReader(fh))
+    rows = read_csv(path)
     for r in rows:
         for key in COLUMNS:
             r[key] = float(r[key])
@@ -174,13 +170,8 @@ def read_rows(path: Path) -> list[dict]:
 
 
 def write_rows(path: Path, rows: list[dict]) -> None:
-    buf = io.StringIO()
     fields = ["method", "seed", "backend", *COLUMNS, "per_intersection_waiting", "per_intersection_rv_share"]
-    w = csv.DictWriter(buf, fieldnames=fields)
-    w.writeheader()
-    for r in rows:
-        w.writerow({k: r[k] for k in fields})
-    atomic_write_text(path, buf.getvalue())
+    atomic_write_csv(path, fields, ([r[k] for k in fields] for r in rows))
 
 
 # -- table and plots --------------------------------------------------------------------
@@ -221,21 +212,8 @@ def _per_int(rows, method, key):
     return np.nanmean(np.vstack(arr), axis=0) if arr else None
 
 
-def _save(fig, path: Path) -> None:
-    import matplotlib.pyplot as plt
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", bbox_inches="tight", dpi=110)
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
-
-
 def plot_per_intersection(rows: list[dict], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     methods = sorted({r["method"] for r in rows}, key=list(LABELS).index)
     data = {m: _per_int(rows, m, "per_intersection_waiting") for m in methods}
     data = {m: d for m, d in data.items() if d is not None}
@@ -251,15 +229,11 @@ def plot_per_intersection(rows: list[dict], path: Path) -> None:
     ax.set_ylabel("mean waiting per passage (s)")
     ax.set_title("Waiting per intersection (mean over runs)")
     ax.legend(fontsize=8)
-    _save(fig, path)
+    save_png(fig, path, dpi=110)
 
 
 def plot_rv_distribution(rows: list[dict], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     methods = [m for m in sorted({r["method"] for r in rows}, key=list(LABELS).index) if m not in BASELINES]
     data = {m: _per_int(rows, m, "per_intersection_rv_share") for m in methods}
     data = {m: d for m, d in data.items() if d is not None and np.isfinite(d).any()}
@@ -274,4 +248,4 @@ def plot_rv_distribution(rows: list[dict], path: Path) -> None:
     ax.set_title("RV distribution across intersections (time-averaged)")
     ax.set_ylim(0, 1)
     ax.legend(fontsize=8)
-    _save(fig, path)
+    save_png(fig, path, dpi=110)

@@ -1,19 +1,37 @@
-"""Static plots (matplotlib, headless Agg backend)."""
+"""Static plots (matplotlib, headless Agg backend), and the two helpers every plot of the
+project uses: :func:`pyplot` and :func:`save_png`."""
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import numpy as np
 
+from .fileio import atomic_write_bytes
 
-def plot_network(scenario, out: Path, variant: str = "signalized") -> Path:
+
+def pyplot():
+    """matplotlib.pyplot on the headless Agg backend (imported on first use: slow to import)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.collections import LineCollection
 
-    from .fileio import atomic_write_bytes
+    return plt
+
+
+def save_png(fig, path: str | Path, dpi: float | str = "figure") -> Path:
+    """Write ``fig`` as a PNG atomically and close it."""
+    plt = pyplot()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", bbox_inches="tight", dpi=dpi)
+    plt.close(fig)
+    return atomic_write_bytes(path, buf.getvalue())
+
+
+def plot_network(scenario, out: Path, variant: str = "signalized") -> Path:
+    plt = pyplot()
+    from matplotlib.collections import LineCollection
 
     g, inter = scenario.lane_graph(variant), scenario.intersections(variant)
     segs = [g.lane_shape(lane) for lane in np.flatnonzero(~g.lane_internal & g.lane_passenger)]
@@ -29,10 +47,4 @@ def plot_network(scenario, out: Path, variant: str = "signalized") -> Path:
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.legend(loc="lower right")
-    import io
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", bbox_inches="tight")
-    plt.close(fig)
-    atomic_write_bytes(out, buf.getvalue())
-    return Path(out)
+    return save_png(fig, out)

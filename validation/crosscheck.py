@@ -34,17 +34,16 @@ within a factor 1.5.
 """
 from __future__ import annotations
 
-import csv
-import io
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
-from narl_highway.fileio import atomic_write_bytes, atomic_write_text
+from narl_highway.fileio import atomic_write_csv, atomic_write_text, read_csv
+from narl_highway.plots import pyplot, save_png
 from narl_highway.results_folder import check_settings, checkpoint_digests
 
 __all__ = ["ValidateArgs", "QUICK", "RULE_CONTROLLERS", "HV_ONLY", "resolve_args", "preflight", "run_point",
@@ -399,11 +398,7 @@ def _row_key(r: dict) -> tuple:
 
 # ================================================================================ files
 def read_rows(path: str | Path) -> list[dict]:
-    path = Path(path)
-    if not path.exists():
-        return []
-    with open(path, newline="") as fh:
-        rows = list(csv.DictReader(fh))
+    rows = read_csv(path)
     for r in rows:
         for k in _FLOAT_KEYS:
             r[k] = float(r[k])
@@ -427,12 +422,7 @@ def _cell(v) -> str:
 
 
 def write_rows(path: str | Path, rows: Sequence[dict]) -> None:
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(COLUMNS)
-    for r in rows:
-        w.writerow([_cell(r.get(k, "")) for k in COLUMNS])
-    atomic_write_text(path, buf.getvalue())
+    atomic_write_csv(path, COLUMNS, ([_cell(r.get(k, "")) for k in COLUMNS] for r in rows))
 
 
 # ================================================================================ metrics
@@ -732,27 +722,9 @@ def _per_intersection_rows(agg, pts):
 
 
 # ================================================================================ plots
-def _save(fig, path: Path) -> Path:
-    import matplotlib.pyplot as plt
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", bbox_inches="tight", dpi=110)
-    plt.close(fig)
-    return atomic_write_bytes(path, buf.getvalue())
-
-
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def plot_waiting(agg: dict, args: ValidateArgs, path: Path, note: str | None = None) -> Path:
     """Waiting per controller against the demand scale: light solid, SUMO dashed (± std over seeds)."""
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(8, 4.8))
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for i, m in enumerate(args.methods):
@@ -770,12 +742,12 @@ def plot_waiting(agg: dict, args: ValidateArgs, path: Path, note: str | None = N
     ax.set_title(title + (f"\n{note}" if note else ""), color="red" if note else "black")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, ncol=2)
-    return _save(fig, path)
+    return save_png(fig, path, dpi=110)
 
 
 def plot_scatter(ag: dict, agg: dict, args: ValidateArgs, path: Path, note: str | None = None) -> Path:
     """Per-intersection waiting, light vs SUMO, one marker per (point, intersection), y = x."""
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(5.6, 5.4))
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     hi = 1.0
@@ -800,4 +772,4 @@ def plot_scatter(ag: dict, agg: dict, args: ValidateArgs, path: Path, note: str 
     ax.set_title(title + (f"\n{note}" if note else ""), color="red" if note else "black")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
-    return _save(fig, path)
+    return save_png(fig, path, dpi=110)

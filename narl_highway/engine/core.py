@@ -316,7 +316,7 @@ class Engine:
         mem_ptr, members = link_members(act, self.lane, g.lane_internal, g.lane_link, g.n_links)
         return junction_blocked(
             veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exit_to, app_veh, app_link, app_dist,
-            link_sig[link], link_sig, self.lane, self.pos, self.speed, self.accel, self.decel, self.emergency,
+            link_sig, self.lane, self.pos, self.speed, self.accel, self.decel, self.emergency,
             self.length, self.min_gap, self.is_rv, self.rv_cmd, self.committed, self.entered_go, self._link_ctrl,
             lane_rear, lane_rear_speed, self._wait_lane, self._link_wait, mem_ptr, members, g.lane_link_offset,
             g.lane_link, g.foe_ptr,
@@ -330,21 +330,14 @@ class Engine:
         if self._signal_mode:
             has = g.link_tl >= 0
             if has.any():
-                out[has] = self._signal_state(g.link_tl[has], g.link_tl_index[has])
+                phase = tl_phases(self.time, g.tl_offset, g.tl_phase_ptr, g.phase_duration)
+                out[has] = g.phase_signal[phase[g.link_tl[has]], g.link_tl_index[has]]
         return out
-
-    def _signal_state(self, tl: np.ndarray, tl_index: np.ndarray) -> np.ndarray:
-        g = self.graph
-        phase = tl_phases(self.time, g.tl_offset, g.tl_phase_ptr, g.phase_duration)
-        return g.phase_signal[phase[tl], tl_index]
 
     def signal_states(self) -> np.ndarray:
         """Signal code of every link now (SIG_OFF for links without a signal)."""
-        g = self.graph
-        out = np.full(g.n_links, SIG_OFF, np.int8)
-        if self._signal_mode:
-            has = g.link_tl >= 0
-            out[has] = self._signal_state(g.link_tl[has], g.link_tl_index[has])
+        out = self._link_signals()
+        out[out < 0] = SIG_OFF
         return out
 
     # ================================================================================

@@ -272,7 +272,7 @@ def tl_phases(time, tl_offset, tl_phase_ptr, phase_duration):
 
 @njit(cache=True)
 def junction_blocked(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exit_to, app_veh, app_link, app_dist,
-                     sig, link_sig, lane, pos, speed, accel, decel, emergency, length, min_gap, is_rv, rv_cmd,
+                     link_sig, lane, pos, speed, accel, decel, emergency, length, min_gap, is_rv, rv_cmd,
                      committed, entered_go, link_ctrl, lane_rear, lane_rear_speed, wait_lane, link_wait, mem_ptr,
                      members, lane_link_offset, lane_link, foe_ptr, foe_link, foe_yield, foe_cross_self, foe_cross_other,
                      n_links, dt, gap_acceptance, approach_horizon, keep_clear, rv_mode, waiting_speed):
@@ -295,9 +295,9 @@ def junction_blocked(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exi
     wait point must be free (keep clear). In rv mode an RV's Go overrides all of this
     (also at the wait point of the link it entered on Go), a Stop halts it at the line
     unless it cannot stop comfortably (a forced commit). A vehicle that cannot stop even
-    at emergency deceleration goes on. Of two vehicles about to enter foe links in this
-    step, the one that must yield (between equals: the larger slot) waits.
-    Returns (blocked, forced).
+    at emergency deceleration goes on. Vehicles about to move in this step are then
+    arbitrated (see the comment below). ``link_sig``: the signal code of every link, -1
+    where none applies. Returns (blocked, forced).
     """
     n = veh.shape[0]
     blocked = np.zeros(n, np.bool_)
@@ -318,6 +318,7 @@ def junction_blocked(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exi
         x = veh[i]
         v = speed[x]
         lk = link[i]
+        s = link_sig[lk]
         occ = False
         yld = False
         hi = cross_hi[i]
@@ -342,7 +343,7 @@ def junction_blocked(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exi
                         break
                     # a foe with priority over this link (no signal here), halted inside short
                     # of the crossing, may move on at any moment: wait for it to clear
-                    if foe_yield[r] and sig[i] < 0 and lane_link_offset[lane[o]] + pos[o] - length[o] < foe_cross_other[r]:
+                    if foe_yield[r] and s < 0 and lane_link_offset[lane[o]] + pos[o] - length[o] < foe_cross_other[r]:
                         occ = True
                         break
             if foe_yield[r] and not yld and link_sig[f] != SIG_RED:
@@ -352,7 +353,6 @@ def junction_blocked(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exi
                 if link_eta[f] < t_clear + gap_acceptance:
                     yld = True
         b = occ or yld
-        s = sig[i]
         if s >= 0:
             can_stop = v * v / (2.0 * decel[x]) <= d_stop[i] + 0.5
             if at_wait[i]:
@@ -393,9 +393,9 @@ def junction_blocked(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exi
     # same-step arbitration between vehicles about to enter foe links, or to move on from
     # a wait point, in this step: granted one at a time in order of precedence (RV Go and
     # forced commits, then vehicles inside moving past their wait points, then the rest;
-    # within each, those without a yield duty first; ties by slot), each only if no foe link has been
-    # granted a vehicle whose path it crosses in the range it decided for. Greedy in a
-    # fixed order, so two vehicles can never both wait for each other.
+    # within each, those without a yield duty first; ties by slot), each only if no foe
+    # link has been granted a vehicle whose path it crosses in the range it decided for.
+    # Greedy in a fixed order, so two vehicles can never both wait for each other.
     key = np.full(n, np.inf)
     for i in range(n):
         x = veh[i]
@@ -406,15 +406,16 @@ def junction_blocked(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exi
         moving = d_stop[i] <= step + 0.1 or (at_wait[i] and d_stop[i] - step < v_next * v_next / (2.0 * decel[x]))
         if blocked[i] or not moving:
             continue
+        s = link_sig[link[i]]
         yields = False
-        if sig[i] < 0 or at_wait[i]:
+        if s < 0 or at_wait[i]:
             for r in range(foe_ptr[link[i]], foe_ptr[link[i] + 1]):
                 cs = foe_cross_self[r]
                 if foe_yield[r] and cs >= cross_lo[i] and cs < hi_eff[i]:
                     yields = True
                     break
         else:
-            yields = sig[i] != SIG_GREEN_MAJOR
+            yields = s != SIG_GREEN_MAJOR
         if override[i]:
             rank = 0
         elif at_wait[i] and d_link[i] <= 0.0:  # already inside the junction
