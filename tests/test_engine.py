@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import nets
+from rv_scenes import assert_bad_commands_leave_state_untouched, hold_first_rv_at_line, release, stop_all
 from narl_highway.demand import Departures
-from narl_highway.engine.config import EngineConfig
 from narl_highway.engine.controllers import AlwaysGo, FirstComeFirstServed
 from narl_highway.engine.core import EngineError
 from narl_highway.engine.idm import idm_acceleration, steady_state_gap
@@ -21,19 +21,6 @@ def departures(times, routes, rv=None, route_list=(("x",),), duration=300.0):
     times = np.asarray(times, float)
     return Departures(times, np.asarray(routes, np.int32), np.asarray(rv if rv is not None else np.zeros(len(times)), bool),
                       tuple(route_list), tuple(f"r{i}" for i in range(len(route_list))), duration)
-
-
-@pytest.fixture(scope="module")
-def road(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("road")
-    net = nets.straight_road(tmp, segments=4, length=500.0, speed=20.0)
-    demand = nets.single_route_demand([["A0B0", "B0C0", "C0D0", "D0E0"]], rate=0.2)
-    return Scenario.from_net(net, demand)
-
-
-@pytest.fixture(scope="module")
-def cross(tmp_path_factory):
-    return nets.cross_scenario(tmp_path_factory.mktemp("cross"))
 
 
 def test_idm_steady_state_gap_is_equilibrium():
@@ -137,42 +124,22 @@ def test_conservation_and_determinism(cross):
 
 def test_stop_holds_rv_at_line_and_go_releases_it(cross):
     eng = make_engine(cross, duration=300.0, seed=2, rv_rate=1.0, junction_mode="rv", control_zone_length=120.0)
-    held = None
-    while not eng.done and held is None:
-        req = eng.decision_requests()
-        eng.step(req["vehicle"], np.zeros(len(req["vehicle"]), np.int8))
-        v = req["vehicle"]
-        stopped = v[(eng.speed[v] < 0.1) & (eng._line_distance(v) < 1.0)] if len(v) else []
-        if len(stopped):
-            held = int(stopped[0])
+    held = hold_first_rv_at_line(eng)
     assert held is not None
     for i in range(30):  # stays until Go (after creeping up to the line)
-        req = eng.decision_requests()
-        assert held in req["vehicle"]
-        eng.step(req["vehicle"], np.zeros(len(req["vehicle"]), np.int8))
+        assert held in eng.decision_requests()["vehicle"]
+        stop_all(eng)
         assert i < 3 or eng.speed[held] < 0.1
         assert eng._line_distance(np.array([held]))[0] > 0
     assert eng._line_distance(np.array([held]))[0] <= eng.config.control_zone_length
     assert eng.metrics.max_hold >= 25
-    for _ in range(40):
-        req = eng.decision_requests()
-        if held not in req["vehicle"]:
-            break
-        eng.step(req["vehicle"], np.where(req["vehicle"] == held, 1, 0).astype(np.int8))
+    release(eng, held)
     assert held not in eng.decision_requests()["vehicle"]
 
 
 def test_bad_commands_leave_state_untouched(cross):
     eng = make_engine(cross, duration=100.0, seed=0, rv_rate=1.0, junction_mode="rv")
-    while len(eng.decision_requests()["vehicle"]) == 0:
-        eng.step()
-    before = (eng.pos.copy(), eng.rv_cmd.copy(), eng.time)
-    not_waiting = int(np.setdiff1d(np.arange(len(eng.pos)), eng.decision_requests()["vehicle"])[0])
-    with pytest.raises(EngineError, match="not awaiting"):
-        eng.step([not_waiting], [1])
-    with pytest.raises(EngineError, match="0 \\(Stop\\) or 1"):
-        eng.step(eng.decision_requests()["vehicle"][:1], [5])
-    assert np.array_equal(before[0], eng.pos) and np.array_equal(before[1], eng.rv_cmd) and before[2] == eng.time
+    assert_bad_commands_leave_state_untouched(eng)
     eng.run(AlwaysGo())
     with pytest.raises(EngineError, match="finished"):
         eng.step()

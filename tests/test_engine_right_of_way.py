@@ -1,23 +1,16 @@
 """Right of way over short lanes, turns waiting inside junctions, strategic lane choice.
 
 These are the rules that made the engine agree with SUMO per intersection on Colorado
-Springs (README, "Junction rules"); each test pins one of them down.
+Springs (README, "Junctions" under modelling choices); each test pins one of them down.
 """
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
-import nets
 from narl_highway.engine.kernels import choose_lane
 from narl_highway.network.lanegraph import SIG_RED
 from narl_highway.scenario import load_scenario
 from narl_highway.simulation import make_engine
-
-
-@pytest.fixture(scope="module")
-def cross(tmp_path_factory):
-    return nets.cross_scenario(tmp_path_factory.mktemp("cross"), rate=0.08)
 
 
 def test_no_vehicle_runs_a_red_it_could_have_stopped_for():

@@ -8,15 +8,9 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import nets
 import narl_highway.envs  # noqa: F401  (registers the ids)
 from narl_highway.envs import NO_ACTION, NarlEnv, NarlParallelEnv, SingleAgentEnv
 from narl_highway.semantics import GO
-
-
-@pytest.fixture(scope="module")
-def cross(tmp_path_factory):
-    return nets.cross_scenario(tmp_path_factory.mktemp("cross"))
 
 
 def short(cross, **over):

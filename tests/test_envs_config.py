@@ -11,11 +11,6 @@ from narl_highway.envs.registration import ENV_ENTRY_POINTS, register_envs
 from narl_highway.scenario import Scenario
 
 
-@pytest.fixture(scope="module")
-def cross(tmp_path_factory):
-    return nets.cross_scenario(tmp_path_factory.mktemp("cross"))
-
-
 def make(cross, **over):
     cfg = {"scenario": cross, "duration": 60.0, "warmup": 10.0}
     cfg.update(over)

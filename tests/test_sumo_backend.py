@@ -26,6 +26,7 @@ import numpy as np
 import pytest
 
 import nets
+from rv_scenes import assert_bad_commands_leave_state_untouched, hold_first_rv_at_line, release, stop_all
 from narl_highway.demand import Departures
 from narl_highway.engine.controllers import AlwaysGo, FirstComeFirstServed
 from narl_highway.engine.core import Engine, EngineError
@@ -40,19 +41,6 @@ from narl_highway.validation.sumo_backend import (  # noqa: E402
     SumoBackendError, SumoEngine, make_sumo_engine, run_sumo_summary, run_sumo_summary_isolated,
 )
 from narl_highway.validation.sumo_runtime import SumoSimulationError, check_sumo  # noqa: E402
-
-
-@pytest.fixture(scope="module")
-def cross(tmp_path_factory):
-    return nets.cross_scenario(tmp_path_factory.mktemp("cross"))
-
-
-@pytest.fixture(scope="module")
-def road(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("road")
-    net = nets.straight_road(tmp, segments=4, length=500.0, speed=20.0)
-    demand = nets.single_route_demand([["A0B0", "B0C0", "C0D0", "D0E0"]], rate=0.2)
-    return Scenario.from_net(net, demand)
 
 
 def truncated(dep: Departures, until: float, duration: float) -> Departures:
@@ -175,28 +163,16 @@ def test_rv_controllers_run_end_to_end(cross, controller):
 def test_stop_holds_rv_at_line_and_go_releases_it(cross):
     with make_sumo_engine(cross, duration=300.0, seed=2, rv_rate=1.0, junction_mode="rv",
                           control_zone_length=120.0) as eng:
-        held = None
-        while not eng.done and held is None:
-            req = eng.decision_requests()
-            eng.step(req["vehicle"], np.zeros(len(req["vehicle"]), np.int8))
-            v = req["vehicle"]
-            stopped = v[(eng.speed[v] < 0.1) & (eng._line_distance(v) < 1.0)] if len(v) else []
-            if len(stopped):
-                held = int(stopped[0])
+        held = hold_first_rv_at_line(eng)
         assert held is not None
         vid = eng.vehicle_ids[held]
         for _ in range(30):  # stays until Go
-            req = eng.decision_requests()
-            assert held in req["vehicle"]
-            eng.step(req["vehicle"], np.zeros(len(req["vehicle"]), np.int8))
+            assert held in eng.decision_requests()["vehicle"]
+            stop_all(eng)
             assert eng.speed[held] < 0.1 and 0 < eng._line_distance(np.array([held]))[0] < 1.0
         assert eng._sim.vehicle.isStopped(vid)
         assert eng.metrics.max_hold >= 25
-        for _ in range(40):
-            req = eng.decision_requests()
-            if held not in req["vehicle"]:
-                break
-            eng.step(req["vehicle"], np.where(req["vehicle"] == held, 1, 0).astype(np.int8))
+        release(eng, held)
         assert held not in eng.decision_requests()["vehicle"]
         for _ in range(15):
             eng.step()
@@ -208,20 +184,7 @@ def test_stop_holds_rv_at_line_and_go_releases_it(cross):
 
 def test_bad_commands_raise_engine_errors(cross):
     with make_sumo_engine(cross, duration=100.0, seed=0, rv_rate=1.0, junction_mode="rv") as eng:
-        while len(eng.decision_requests()["vehicle"]) == 0:
-            eng.step()
-        before = (eng.pos.copy(), eng.rv_cmd.copy(), eng.time)
-        not_waiting = int(np.setdiff1d(np.arange(len(eng.pos)), eng.decision_requests()["vehicle"])[0])
-        with pytest.raises(EngineError, match="not awaiting"):
-            eng.step([not_waiting], [1])
-        with pytest.raises(EngineError, match="0 \\(Stop\\) or 1"):
-            eng.step(eng.decision_requests()["vehicle"][:1], [5])
-        v = eng.decision_requests()["vehicle"][:1]
-        with pytest.raises(EngineError, match="more than one"):
-            eng.step(np.r_[v, v], [1, 1])
-        with pytest.raises(EngineError, match="actions"):
-            eng.step(v, [1, 1])
-        assert np.array_equal(before[0], eng.pos) and np.array_equal(before[1], eng.rv_cmd) and before[2] == eng.time
+        assert_bad_commands_leave_state_untouched(eng)
         eng.run(AlwaysGo())
         with pytest.raises(EngineError, match="finished"):
             eng.step()
