@@ -252,6 +252,8 @@ def train(
     batch_size: int = 256,
     train_frequency: int = typer.Option(1, help="decision steps per gradient update"),
     target_update: int = typer.Option(2000, help="gradient updates between target-network syncs"),
+    neighbor_weight: Optional[float] = typer.Option(
+        None, help="alpha, the weight of R_neighbor (default: 1 for narl, 0 for local)"),
 ):
     """Train one Rainbow DQN policy shared by all RVs; TensorBoard scalars under run_dir/tb."""
     from .agents.config import RainbowConfig
@@ -264,7 +266,8 @@ def train(
                             target_update_period=target_update)
         args = TrainArgs(scenario=sc_name(scenario), backend=backend, policy=policy, rv_rate=rv_rate,
                          iterations=iterations, seed=seed, device=device, run_dir=str(rd), duration=duration,
-                         checkpoint_every=checkpoint_every, resume=resume, env={"warmup": min(warmup, duration / 2)},
+                         checkpoint_every=checkpoint_every, resume=resume,
+                         env={"warmup": min(warmup, duration / 2), "reward": {"alpha": neighbor_weight}},
                          rainbow=cfg)
         r = run_train(args)
     except (ValueError, RuntimeError, FileNotFoundError) as exc:

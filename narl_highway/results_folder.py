@@ -17,8 +17,9 @@ from .fileio import atomic_write_text
 
 #: Bumped when the engine's rules change what a run measures: results made by an older
 #: revision are not resumed into a new table. 2: junction rules of session 2 (decisions
-#: for several lines ahead, wait points inside junctions, strategic lane choice).
-ENGINE_REVISION = 2
+#: for several lines ahead, wait points inside junctions, strategic lane choice). 3: a
+#: yielding vehicle must clear the whole link part it decides for (SUMO blockedByFoe).
+ENGINE_REVISION = 3
 
 
 def checkpoint_digests(checkpoints: Mapping[str, str]) -> dict[str, str]:

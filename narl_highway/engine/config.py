@@ -14,6 +14,7 @@ class EngineConfig:
     control_zone_length: float = DEFAULT_CONTROL_ZONE_LENGTH  # m before each controlled stop line
     waiting_speed: float = WAITING_SPEED_THRESHOLD  # m/s
     gap_acceptance: float = 1.0  # s: a yielding vehicle enters only if priority foes arrive at least this long after it has cleared the crossing point (SUMO jmTimegapMinor)
+    yield_clearance: str = "link"  # what a yielding vehicle must clear before a priority foe arrives: 'crossing' (the crossing point) | 'link' (the whole link part it decides for, as SUMO's MSLink::blockedByFoe)
     approach_horizon: float = 200.0  # m: vehicles farther from a link are not counted as approaching it (at 19 m/s: 10 s, more than a minor-road vehicle needs to clear two major streams)
     depart_speed: float = 0.0  # m/s at insertion (SUMO's default departSpeed=0)
     stop_line_margin: float = 0.3  # m: vehicles halt this far before a stop line
@@ -34,6 +35,8 @@ class EngineConfig:
         positive("waiting_speed", self.waiting_speed, 5.0)
         positive("gap_acceptance", self.gap_acceptance, 30.0)
         positive("approach_horizon", self.approach_horizon, 1000.0)
+        if self.yield_clearance not in ("crossing", "link"):
+            raise ValueError(f"engine config: yield_clearance must be 'crossing' or 'link', got {self.yield_clearance!r}")
         if self.junction_mode not in JUNCTION_MODES:
             raise ValueError(f"engine config: junction_mode must be one of {JUNCTION_MODES}, got {self.junction_mode!r}")
         if not (math.isfinite(self.depart_speed) and self.depart_speed >= 0):

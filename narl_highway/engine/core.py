@@ -321,7 +321,8 @@ class Engine:
             lane_rear, lane_rear_speed, self._wait_lane, self._link_wait, mem_ptr, members, g.lane_link_offset,
             g.lane_link, g.foe_ptr,
             g.foe_link, g.foe_yield, g.foe_cross_self, g.foe_cross_other, g.n_links, self.dt,
-            c.gap_acceptance, c.approach_horizon, c.keep_clear, self._rv_mode, c.waiting_speed)
+            c.gap_acceptance, c.approach_horizon, c.keep_clear, self._rv_mode, c.waiting_speed,
+            g.link_length, c.yield_clearance == "link")
 
     def _link_signals(self) -> np.ndarray:
         """Signal code of every link now; -1 for links without a signal (or not in signal mode)."""

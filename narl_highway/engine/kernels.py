@@ -275,7 +275,8 @@ def junction_blocked(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exi
                      link_sig, lane, pos, speed, accel, decel, emergency, length, min_gap, is_rv, rv_cmd,
                      committed, entered_go, link_ctrl, lane_rear, lane_rear_speed, wait_lane, link_wait, mem_ptr,
                      members, lane_link_offset, lane_link, foe_ptr, foe_link, foe_yield, foe_cross_self, foe_cross_other,
-                     n_links, dt, gap_acceptance, approach_horizon, keep_clear, rv_mode, waiting_speed):
+                     n_links, dt, gap_acceptance, approach_horizon, keep_clear, rv_mode, waiting_speed,
+                     link_length, clear_link):
     """Must each vehicle ``veh`` halt instead of going on into ``link``?
 
     An entry is a decision at a stop line (``at_wait`` False: ``d_stop`` = ``d_link`` = the
@@ -347,8 +348,13 @@ def junction_blocked(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exi
                         occ = True
                         break
             if foe_yield[r] and not yld and link_sig[f] != SIG_RED:
-                # time to reach and clear the crossing point, accelerating from v
-                dist = max(d_link[i] + cs, 0.0) + length[x]
+                # time to reach and clear the crossing point (or the end of the link part
+                # decided for), accelerating from v
+                if clear_link:
+                    end = link_length[lk] if hi == np.inf else hi
+                    dist = max(d_link[i] + end, 0.0) + length[x]
+                else:
+                    dist = max(d_link[i] + cs, 0.0) + length[x]
                 t_clear = (-v + np.sqrt(v * v + 2.0 * accel[x] * dist)) / accel[x]
                 if link_eta[f] < t_clear + gap_acceptance:
                     yld = True
