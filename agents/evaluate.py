@@ -66,6 +66,7 @@ class EvalArgs:
     methods: tuple[str, ...] = ("hv_signalized", "hv_unsignalized", "fcfs", "local_rl", "narl")
     checkpoints: dict[str, str] = field(default_factory=dict)  # method -> checkpoint path
     runs: int = 3
+    first_seed: int = 0  # runs use seeds first_seed .. first_seed + runs - 1 (other seeds: held-out checks)
     duration: float = 1500.0  # s
     measure_last: float = 1000.0  # s at the end of each run where waiting is measured
     rv_rate: float = 0.6
@@ -83,6 +84,8 @@ class EvalArgs:
         for m, p in self.checkpoints.items():
             if not Path(p).exists():
                 raise FileNotFoundError(f"checkpoint for {m!r} not found: {p}")
+        if int(self.runs) < 1 or int(self.first_seed) < 0:
+            raise ValueError(f"runs must be >= 1 and first_seed >= 0, got runs={self.runs!r}, first_seed={self.first_seed!r}")
         if not (0 < self.measure_last <= self.duration):
             raise ValueError(f"measure_last must be in (0, duration], got {self.measure_last!r}")
         if not (isinstance(self.demand_scale, (int, float)) and math.isfinite(self.demand_scale) and self.demand_scale > 0):
@@ -148,11 +151,12 @@ def evaluate(args: EvalArgs, progress: bool = True) -> dict:
                                                             if m in args.methods})})
     rows = read_rows(csv_path)
     done = {(r["method"], int(r["seed"]), r["backend"]) for r in rows}
-    todo = [(m, s) for m in args.methods for s in range(args.runs) if (m, s, args.backend) not in done]
+    seeds = range(args.first_seed, args.first_seed + args.runs)
+    todo = [(m, s) for m in args.methods for s in seeds if (m, s, args.backend) not in done]
     for method, seed in tqdm(todo, desc="evaluate", disable=not progress):
         rows.append(run_one(args, method, seed))
         write_rows(csv_path, rows)  # after every run: an interruption loses at most the current one
-    rows = [r for r in rows if r["backend"] == args.backend and r["method"] in args.methods]
+    rows = [r for r in rows if r["backend"] == args.backend and r["method"] in args.methods and int(r["seed"]) in seeds]
     table = results_table(rows, args)
     atomic_write_text(out / f"results_{args.backend}.md", table)
     plot_per_intersection(rows, out / f"per_intersection_{args.backend}.png")
@@ -182,7 +186,8 @@ def _stats(rows, method, key):
 
 def results_table(rows: list[dict], args: EvalArgs) -> str:
     methods = [m for m in args.methods if any(r["method"] == m for r in rows)]
-    lines = [f"Scenario `{args.scenario}`, backend `{args.backend}`, {args.runs} runs x {args.duration:g} s, "
+    lines = [f"Scenario `{args.scenario}`, backend `{args.backend}`, {args.runs} runs (seeds "
+             f"{args.first_seed}-{args.first_seed + args.runs - 1}) x {args.duration:g} s, "
              f"waiting over the last {args.measure_last:g} s, RV rate {args.rv_rate:.0%} for RV methods"
              + (f", demand x{args.demand_scale:g}." if args.demand_scale != 1.0 else "."), "",
              "| method | waiting s (mean ± std) | paper s | vs HV-Signalized | vs HV-Unsignalized | vs Local-RL "

@@ -284,6 +284,7 @@ def evaluate(
     methods: str = typer.Option("hv_signalized,hv_unsignalized,fcfs,local_rl,narl"),
     checkpoint: list[str] = typer.Option([], help="METHOD=PATH, e.g. narl=checkpoints/colorado_narl.pt"),
     runs: int = 3,
+    first_seed: int = typer.Option(0, help="seeds first_seed .. first_seed + runs - 1"),
     duration: float = 1500.0,
     measure_last: float = 1000.0,
     rv_rate: float = 0.6,
@@ -301,7 +302,7 @@ def evaluate(
         ckpts[k] = v
     try:
         args = EvalArgs(scenario=sc_name(scenario), backend=backend, methods=tuple(methods.split(",")),
-                        checkpoints=ckpts, runs=runs, duration=duration, measure_last=measure_last, rv_rate=rv_rate,
+                        checkpoints=ckpts, runs=runs, first_seed=first_seed, duration=duration, measure_last=measure_last, rv_rate=rv_rate,
                         demand_scale=demand_scale, out_dir=str(out_dir))
         r = run_eval(args)
     except (ValueError, FileNotFoundError) as exc:

@@ -6,7 +6,9 @@ Springs (README, "Junctions" under modelling choices); each test pins one of the
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
+from narl_highway.demand import Departures
 from narl_highway.engine.kernels import choose_lane
 from narl_highway.network.lanegraph import SIG_RED
 from narl_highway.scenario import load_scenario
@@ -80,3 +82,39 @@ def test_strategic_lane_choice_before_a_short_edge():
     ln, _ = choose_lane(0, 0, np.zeros(1, np.int32), np.array([3], np.int32), route, g.edge_lane_ptr, g.edge_lanes,
                         g.lane_passenger, g.conn_key, g.conn_to_lane, g.n_edges, rear)
     assert lane_ids[ln] == "978613913#0_4"
+
+
+
+def _yielding_goes_between(cross, rule: str, headway: float) -> bool:
+    """A vehicle on a yielding link departs with a priority one (same arm length); a second
+    priority vehicle follows ``headway`` s later. Does the yielding one enter the junction
+    between the two?"""
+    routes = cross.demand.routes
+    minor, major = 0, 2  # A1B1 -> B1C1 yields to B0B1 -> B1B2 at B1
+    dep = Departures(time=np.array([0.0, 0.0, headway]), route=np.array([minor, major, major], np.int32),
+                     is_rv=np.zeros(3, bool), routes=routes, route_ids=cross.demand.route_ids, duration=90.0)
+    eng = make_engine(cross, departures=dep, duration=90.0, junction_mode="priority", yield_clearance=rule)
+    entered = {}
+    while not eng.done:
+        eng.step()
+        for v in range(3):
+            if v not in entered and eng.lane[v] >= 0 and eng.graph.lane_internal[eng.lane[v]]:
+                entered[v] = eng.time
+        assert not eng.collisions_now().any()
+    assert len(entered) == 3
+    return entered[1] < entered[0] < entered[2]
+
+
+def test_yielding_vehicles_clear_the_whole_link_before_a_priority_foe_arrives(cross):
+    # SUMO (MSLink::blockedByFoe) lets a yielding vehicle go only if every priority foe
+    # arrives after it has left the link (plus jmTimegapMinor), not merely after it has
+    # passed the crossing point: it accepts no gap the crossing-point rule refuses, and
+    # refuses some that rule accepts (here a 5 s headway).
+    headways = range(3, 9)
+    by_crossing = [_yielding_goes_between(cross, "crossing", h) for h in headways]
+    by_link = [_yielding_goes_between(cross, "link", h) for h in headways]
+    assert by_link[-1] and not by_link[0]
+    assert all(c or not lk for c, lk in zip(by_crossing, by_link))
+    assert by_crossing[headways.index(5)] and not by_link[headways.index(5)]
+    with pytest.raises(ValueError, match="yield_clearance"):
+        make_engine(cross, duration=10.0, junction_mode="priority", yield_clearance="stop line")

@@ -67,6 +67,14 @@ def test_evaluate_resumes_and_reports_fair_accounting(tmp_path, one_torch_thread
     # resuming with other settings, or another checkpoint for a method, is refused untouched
     with pytest.raises(ValueError, match="other settings.*duration"):
         evaluate(dataclasses.replace(args, duration=300.0), progress=False)
+    # held-out seeds go into the same folder; the table is of the seeds asked for only
+    held = evaluate(dataclasses.replace(args, first_seed=2, runs=1), progress=False)
+    rows = read_rows(tmp_path / "eval" / "results.csv")
+    assert sorted(int(r["seed"]) for r in rows) == [0, 0, 0, 1, 1, 1, 2, 2, 2]
+    assert held["table"] != r["table"]
+    with pytest.raises(ValueError, match="first_seed"):
+        dataclasses.replace(args, first_seed=-1).validate()
+    before = (tmp_path / "eval" / "results.csv").read_text()
     train(_args(tmp_path, iterations=2, seed=7), progress=False)
     with pytest.raises(ValueError, match="checkpoint narl"):
         evaluate(args, progress=False)
