@@ -221,3 +221,26 @@ def test_csv_round_trip_keeps_keys_and_numbers(tmp_path):
     back = cc.read_rows(tmp_path / "r.csv")[0]
     assert cc._row_key(back) == args.key("fcfs", 0.5, 0, "sumo")
     assert math.isnan(back["mean_waiting"]) and back["passages"] == row["passages"]
+
+
+def test_seed_stable_pairs_separate_near_ties_from_disagreement():
+    args = cc.resolve_args(quick=True, seeds=(0, 1), scales=(1.0,), controllers=("hv_signalized", "fcfs", "always_go"))
+    waits = {  # (controller, backend): waiting per seed
+        ("hv_signalized", "light"): (20, 21), ("hv_signalized", "sumo"): (19, 19.5),
+        ("fcfs", "light"): (10, 12), ("fcfs", "sumo"): (13, 11),  # FCFS/always-Go: a tie in SUMO
+        ("always_go", "light"): (11, 13), ("always_go", "sumo"): (12, 12),
+    }
+    rows = []
+    for (c, b), ws in waits.items():
+        for seed, w in zip(args.seeds, ws):
+            row = dict(zip(cc.KEY_COLUMNS, args.key(c, 1.0, seed, b)))
+            row.update(status="ok", mean_waiting=float(w))
+            rows.append(row)
+    pairs = {(a, b): (ol, os_) for a, b, ol, os_ in cc.seed_stable_pairs(rows, args)[1.0]}
+    assert pairs[("hv_signalized", "fcfs")] == (">", ">")
+    assert pairs[("hv_signalized", "always_go")] == (">", ">")
+    assert pairs[("fcfs", "always_go")] == ("<", "mixed")
+    # a missing run: no order rather than a guess
+    rows = [r for r in rows if not (r["controller"] == "fcfs" and r["backend"] == "sumo" and r["seed"] == 1)]
+    pairs = {(a, b): (ol, os_) for a, b, ol, os_ in cc.seed_stable_pairs(rows, args)[1.0]}
+    assert pairs[("fcfs", "always_go")] == ("<", None)

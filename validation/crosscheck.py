@@ -552,6 +552,34 @@ def agreement(agg: dict, methods: Sequence[str], scales: Sequence[float]) -> dic
     return res
 
 
+def seed_stable_pairs(rows: Sequence[dict], args: ValidateArgs) -> dict:
+    """Per scale, for every pair of controllers: their order by waiting in each backend,
+    ``"<"`` or ``">"`` when it is the same in every seed, ``"mixed"`` when the seeds
+    disagree (a near-tie that the ranking target cannot resolve), ``None`` without data.
+    A diagnostic beside the ranking target, not a replacement for it."""
+    by_key = {_row_key(r): r for r in rows if r["status"] == "ok"}
+
+    def order(a: str, b: str, sc: float, backend: str):
+        diffs = []
+        for s in args.seeds:
+            ra, rb = by_key.get(args.key(a, sc, s, backend)), by_key.get(args.key(b, sc, s, backend))
+            if ra is None or rb is None or not (math.isfinite(ra["mean_waiting"]) and math.isfinite(rb["mean_waiting"])):
+                return None
+            diffs.append(ra["mean_waiting"] - rb["mean_waiting"])
+        if all(d < 0 for d in diffs):
+            return "<"
+        if all(d > 0 for d in diffs):
+            return ">"
+        return "mixed"
+
+    out = {}
+    for sc in args.scales:
+        ms = list(args.methods)
+        out[float(sc)] = [(a, b, order(a, b, float(sc), "light"), order(a, b, float(sc), "sumo"))
+                          for i, a in enumerate(ms) for b in ms[i + 1:]]
+    return out
+
+
 def _factor(r: float) -> float:
     return max(r, 1.0 / r) if (math.isfinite(r) and r > 0) else math.inf
 
@@ -649,6 +677,20 @@ def write_report(args: ValidateArgs, rows: Sequence[dict]) -> dict:
             ol, os_ = ag["ranking"][float(sc)]
             L.append(f"- Ranking by waiting at x{sc:g} (best first): light {' < '.join(map(_label_m, ol))}; "
                      f"SUMO {' < '.join(map(_label_m, os_))}")
+    if complete:
+        L += ["", "Pairs whose order changes between seeds *within* a backend are near-ties the ranking target "
+              "cannot resolve; per scale, the pairs that keep their order in every seed of both backends, and "
+              "whether the backends agree on them:", ""]
+        for sc, pairs in seed_stable_pairs(rows, args).items():
+            stable = [p for p in pairs if p[2] in ("<", ">") and p[3] in ("<", ">")]
+            agree = [p for p in stable if p[2] == p[3]]
+            disagree = [f"{_label_m(a)}/{_label_m(b)}" for a, b, ol, os_ in stable if ol != os_]
+            mixed = [f"{_label_m(a)}/{_label_m(b)} ({'light' if ol == 'mixed' else ''}"
+                     f"{' and ' if ol == os_ == 'mixed' else ''}{'SUMO' if os_ == 'mixed' else ''})"
+                     for a, b, ol, os_ in pairs if "mixed" in (ol, os_)]
+            L.append(f"- x{sc:g}: {len(agree)} of {len(stable)} seed-stable pairs agree"
+                     + (f"; disagree: {', '.join(disagree)}" if disagree else "")
+                     + (f"; order changes between seeds: {', '.join(mixed)}" if mixed else ""))
 
     L += ["", "## Per (controller, scale)" + ("" if complete else " (partial data)"), "",
           "Means over seeds. W = mean waiting per passage in the window (s, ± std over seeds), TTS = total time "
