@@ -133,6 +133,7 @@ def train(args: TrainArgs, progress: bool = True) -> dict:
     if args.resume and ckpt_path.exists():
         agent = RainbowAgent.load(ckpt_path, expected_obs_dim=env.obs_dim, expected_metadata=meta, device=args.device)
         state = json.loads(state_path.read_text())
+        _check_resume_args(state.get("args", {}), _jsonable(args), run_dir)
         start_iter, global_step, episodes = state["iteration"], state["global_step"], state["episodes"]
     else:
         agent = RainbowAgent(env.obs_dim, 2, cfg, seed=args.seed)
@@ -201,6 +202,25 @@ def train(args: TrainArgs, progress: bool = True) -> dict:
     return {"checkpoint": str(ckpt_path), "policy": str(run_dir / "policy.pt"), "global_step": global_step, "updates": agent.num_updates,
             "episodes": episodes, "wall_s": wall, "env_steps_per_s": (global_step - steps0) / max(wall, 1e-9),
             "updates_per_s": (agent.num_updates - updates0) / max(wall, 1e-9), "device": str(device)}
+
+
+_RESUME_KEYS = ("scenario", "backend", "policy", "rv_rate", "seed", "duration", "env")
+
+
+def _pruned(value):
+    """``value`` without None entries and empty dicts (an unset option equals an absent one)."""
+    if isinstance(value, dict):
+        out = {k: _pruned(v) for k, v in value.items() if v is not None}
+        return {k: v for k, v in out.items() if v != {}}
+    return value
+
+
+def _check_resume_args(saved: dict, now: dict, run_dir: Path) -> None:
+    """Resuming under other settings would continue a different experiment: refuse it."""
+    diff = [k for k in _RESUME_KEYS if k in saved and _pruned(saved[k]) != _pruned(now[k])]
+    if diff:
+        detail = ", ".join(f"{k}: {_pruned(saved[k])!r} in the run, {_pruned(now[k])!r} now" for k in diff)
+        raise ValueError(f"cannot resume {run_dir} with other settings ({detail}); use another --run-dir")
 
 
 def _jsonable(args: TrainArgs) -> dict:

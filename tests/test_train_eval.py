@@ -28,6 +28,19 @@ def test_train_writes_checkpoint_and_resumes(tmp_path, one_torch_thread):
     assert r2["global_step"] == 120  # continued from step 80
     assert json.loads((tmp_path / "narl" / "state.json").read_text())["iteration"] == 3
     assert list((tmp_path / "narl" / "tb").iterdir())
+    # resuming under another reward weight or RV rate is refused, the run left as it was
+    before = (tmp_path / "narl" / "checkpoint.pt").read_bytes()
+    other = _args(tmp_path, iterations=4, resume=True)
+    other.env = {"warmup": 50.0, "reward": {"alpha": 0.5}}
+    with pytest.raises(ValueError, match="other settings.*env"):
+        train(other, progress=False)
+    with pytest.raises(ValueError, match="other settings.*rv_rate"):
+        train(_args(tmp_path, iterations=4, resume=True, rv_rate=0.3), progress=False)
+    assert (tmp_path / "narl" / "checkpoint.pt").read_bytes() == before
+    # an option left unset equals the value it defaults to
+    same = _args(tmp_path, iterations=4, resume=True)
+    same.env = {"warmup": 50.0, "reward": {"alpha": None}}
+    assert train(same, progress=False)["global_step"] == 160
     assert PolicyController(tmp_path / "narl" / "policy.pt").agent.obs_dim == make_env(_args(tmp_path)).obs_dim
 
 
