@@ -291,8 +291,9 @@ def junction_blocked(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exi
     at the line; a major green lets it go unless a foe inside the junction is a threat
     short of the crossing point; otherwise (minor green, no signal) it also yields to a
     priority foe that arrives at its line (foes held by a red are not counted) less than
-    ``gap_acceptance`` s after this vehicle, accelerating from its speed, has cleared the
-    crossing point. At a line, the exit lane and (for a cont link) the room before the
+    ``gap_acceptance`` s after this vehicle, accelerating from its speed, has left the link
+    part it decides for (``clear_link``, SUMO's rule: the whole link, or up to the wait
+    point when decided at the line of a cont link) or only the crossing point. At a line, the exit lane and (for a cont link) the room before the
     wait point must be free (keep clear). In rv mode an RV's Go overrides all of this
     (also at the wait point of the link it entered on Go), a Stop halts it at the line
     unless it cannot stop comfortably (a forced commit). A vehicle that cannot stop even
