@@ -19,7 +19,8 @@ from .fileio import atomic_write_text
 #: revision are not resumed into a new table. 2: junction rules of session 2 (decisions
 #: for several lines ahead, wait points inside junctions, strategic lane choice). 3: a
 #: yielding vehicle must clear the whole link part it decides for (SUMO blockedByFoe).
-ENGINE_REVISION = 3
+#: 4: SUMO backend: a Stop sent twice no longer leaves a second hold behind the Go.
+ENGINE_REVISION = 4
 
 
 def checkpoint_digests(checkpoints: Mapping[str, str]) -> dict[str, str]:

@@ -182,6 +182,35 @@ def test_stop_holds_rv_at_line_and_go_releases_it(cross):
         assert p["hold"][p["vehicle"] == held][0] >= 25
 
 
+def test_a_stop_sent_twice_leaves_one_hold_and_go_releases_it(cross):
+    # a Stop re-sent for the same crossing (the request re-registers on a new lane) must
+    # not schedule a second hold: the Go that ends the first would leave the RV held by the
+    # second for the rest of the run (seen in Colorado, where it locked a cluster)
+    with make_sumo_engine(cross, duration=300.0, seed=2, rv_rate=1.0, junction_mode="rv",
+                          control_zone_length=120.0) as eng:
+        V = eng._sim.vehicle
+        while not eng.done:
+            v = eng.decision_requests()["vehicle"]
+            far = v[(eng.speed[v] > 1.0) & (eng._line_distance(v) > 60.0)] if len(v) else v
+            if len(far):
+                break
+            eng.step()
+        rv = int(far[0])
+        vid = eng.vehicle_ids[rv]
+        assert eng._set_stop(rv, vid) and eng._set_stop(rv, vid)
+        assert len(V.getStops(vid, 5)) == 1
+        eng._release(vid)
+        assert len(V.getStops(vid, 5)) == 0
+        held = hold_first_rv_at_line(eng)
+        vid = eng.vehicle_ids[held]
+        assert V.isStopped(vid) and eng._set_stop(held, vid)  # re-sent while holding: kept as is
+        assert len(V.getStops(vid, 5)) == 1
+        release(eng, held)
+        for _ in range(15):
+            eng.step()
+        assert eng.xing[held] == eng.xing_end[held] and len(V.getStops(vid, 5)) == 0
+
+
 def test_bad_commands_raise_engine_errors(cross):
     with make_sumo_engine(cross, duration=100.0, seed=0, rv_rate=1.0, junction_mode="rv") as eng:
         assert_bad_commands_leave_state_untouched(eng)

@@ -657,7 +657,13 @@ class SumoEngine(Engine):
         return int(np.flatnonzero(lanes == lane)[0])
 
     def _set_stop(self, v: int, vid: str) -> bool:
-        """Schedule the hold; False if SUMO refuses it as impossible to brake for."""
+        """Schedule the hold; False if SUMO refuses it as impossible to brake for. An RV
+        holds at most one stop: one already held is kept, one scheduled is replaced (a
+        second stop left behind would outlive the Go that releases the first)."""
+        V = self._sim.vehicle
+        if V.isStopped(vid):
+            return True
+        self._drop_scheduled_stops(vid)
         edge, lane_index, end = self._stop_target(v)
         try:
             self._sim.vehicle.setStop(vid, edge, end, lane_index, STOP_HOLD_S)
@@ -675,7 +681,15 @@ class SumoEngine(Engine):
         V = self._sim.vehicle
         if V.isStopped(vid):
             V.resume(vid)
-        elif V.getStops(vid, 1):
+        self._drop_scheduled_stops(vid)
+
+    def _drop_scheduled_stops(self, vid: str) -> None:
+        """Remove every stop still scheduled for ``vid`` (RVs have no stops but the holds)."""
+        V = self._sim.vehicle
+        for _ in range(8):  # bounded: a hold is set at most once per command
+            stops = V.getStops(vid, 1)
+            if not stops or (V.isStopped(vid) and getattr(stops[0], "arrival", -1) >= 0):
+                return
             V.replaceStop(vid, 0, "")
 
     def _go(self, v: int, vid: str) -> None:
