@@ -302,8 +302,8 @@ def evaluate(
         ckpts[k] = v
     try:
         args = EvalArgs(scenario=sc_name(scenario), backend=backend, methods=tuple(methods.split(",")),
-                        checkpoints=ckpts, runs=runs, first_seed=first_seed, duration=duration, measure_last=measure_last, rv_rate=rv_rate,
-                        demand_scale=demand_scale, out_dir=str(out_dir))
+                        checkpoints=ckpts, runs=runs, first_seed=first_seed, duration=duration,
+                        measure_last=measure_last, rv_rate=rv_rate, demand_scale=demand_scale, out_dir=str(out_dir))
         r = run_eval(args)
     except (ValueError, FileNotFoundError) as exc:
         _fail(str(exc))

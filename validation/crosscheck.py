@@ -572,12 +572,9 @@ def seed_stable_pairs(rows: Sequence[dict], args: ValidateArgs) -> dict:
             return ">"
         return "mixed"
 
-    out = {}
-    for sc in args.scales:
-        ms = list(args.methods)
-        out[float(sc)] = [(a, b, order(a, b, float(sc), "light"), order(a, b, float(sc), "sumo"))
-                          for i, a in enumerate(ms) for b in ms[i + 1:]]
-    return out
+    ms = list(args.methods)
+    return {float(sc): [(a, b, order(a, b, float(sc), "light"), order(a, b, float(sc), "sumo"))
+                        for i, a in enumerate(ms) for b in ms[i + 1:]] for sc in args.scales}
 
 
 def _factor(r: float) -> float:
@@ -685,8 +682,8 @@ def write_report(args: ValidateArgs, rows: Sequence[dict]) -> dict:
             stable = [p for p in pairs if p[2] in ("<", ">") and p[3] in ("<", ">")]
             agree = [p for p in stable if p[2] == p[3]]
             disagree = [f"{_label_m(a)}/{_label_m(b)}" for a, b, ol, os_ in stable if ol != os_]
-            mixed = [f"{_label_m(a)}/{_label_m(b)} ({'light' if ol == 'mixed' else ''}"
-                     f"{' and ' if ol == os_ == 'mixed' else ''}{'SUMO' if os_ == 'mixed' else ''})"
+            mixed = [f"{_label_m(a)}/{_label_m(b)} "
+                     f"({' and '.join(n for n, o in (('light', ol), ('SUMO', os_)) if o == 'mixed')})"
                      for a, b, ol, os_ in pairs if "mixed" in (ol, os_)]
             L.append(f"- x{sc:g}: {len(agree)} of {len(stable)} seed-stable pairs agree"
                      + (f"; disagree: {', '.join(disagree)}" if disagree else "")

@@ -33,8 +33,9 @@ every figure (DESIGN.md section 3):
   stop is placed on the route edge of that crossing, so an RV upstream of a short
   incoming lane gets the stop on the right edge, on a lane that connects to its next
   edge); a Stop that SUMO refuses as too close to brake is a forced commit
-  (``committed``, ``metrics.forced_commits``), as in the engine. Release: ``resume``
-  if stopped, else ``replaceStop(v, 0, "")`` (after ``getStops``). Go and forced
+  (``committed``, ``metrics.forced_commits``), as in the engine. An RV holds at most
+  one stop (a Stop sent again replaces the scheduled one). Release: ``resume`` if
+  stopped, then ``replaceStop(v, i, "")`` for every stop still scheduled. Go and forced
   commits: speed mode 39 (right of way ignored, safe speed kept) until the RV is on the
   edge after the junction, then 31 again.
 - Vehicle types: the shared IDM types of :mod:`narl_highway.semantics`, plus IDM's

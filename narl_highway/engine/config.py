@@ -13,7 +13,7 @@ class EngineConfig:
     junction_mode: str = "signal"  # signal | priority | rv, for the controlled intersections
     control_zone_length: float = DEFAULT_CONTROL_ZONE_LENGTH  # m before each controlled stop line
     waiting_speed: float = WAITING_SPEED_THRESHOLD  # m/s
-    gap_acceptance: float = 1.0  # s: a yielding vehicle enters only if priority foes arrive at least this long after it has cleared the crossing point (SUMO jmTimegapMinor)
+    gap_acceptance: float = 1.0  # s: a yielding vehicle enters only if priority foes arrive at least this long after it has cleared what yield_clearance names (SUMO jmTimegapMinor)
     yield_clearance: str = "link"  # what a yielding vehicle must clear before a priority foe arrives: 'crossing' (the crossing point) | 'link' (the whole link part it decides for, as SUMO's MSLink::blockedByFoe)
     approach_horizon: float = 200.0  # m: vehicles farther from a link are not counted as approaching it (at 19 m/s: 10 s, more than a minor-road vehicle needs to clear two major streams)
     depart_speed: float = 0.0  # m/s at insertion (SUMO's default departSpeed=0)

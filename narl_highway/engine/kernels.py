@@ -293,8 +293,9 @@ def junction_blocked(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exi
     priority foe that arrives at its line (foes held by a red are not counted) less than
     ``gap_acceptance`` s after this vehicle, accelerating from its speed, has left the link
     part it decides for (``clear_link``, SUMO's rule: the whole link, or up to the wait
-    point when decided at the line of a cont link) or only the crossing point. At a line, the exit lane and (for a cont link) the room before the
-    wait point must be free (keep clear). In rv mode an RV's Go overrides all of this
+    point when decided at the line of a cont link) or only the crossing point. At a line,
+    the exit lane and (for a cont link) the room before the wait point must be free (keep
+    clear). In rv mode an RV's Go overrides all of this
     (also at the wait point of the link it entered on Go), a Stop halts it at the line
     unless it cannot stop comfortably (a forced commit). A vehicle that cannot stop even
     at emergency deceleration goes on. Vehicles about to move in this step are then
@@ -331,6 +332,13 @@ def junction_blocked(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exi
             if v * v / (2.0 * decel[x]) > reach - 0.5 or (v + accel[x] * dt) * dt >= reach:
                 hi = np.inf
         hi_eff[i] = hi
+        # SUMO's rule: the time to leave the link part decided for (the whole link, or up
+        # to the wait point), accelerating from v; the same for every foe of the link
+        t_link = 0.0
+        if clear_link:
+            end = link_length[lk] if hi == np.inf else hi
+            dist = max(d_link[i] + end, 0.0) + length[x]
+            t_link = (-v + np.sqrt(v * v + 2.0 * accel[x] * dist)) / accel[x]
         for r in range(foe_ptr[lk], foe_ptr[lk + 1]):
             cs = foe_cross_self[r]
             if cs < cross_lo[i] or cs >= hi:
@@ -349,14 +357,11 @@ def junction_blocked(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exi
                         occ = True
                         break
             if foe_yield[r] and not yld and link_sig[f] != SIG_RED:
-                # time to reach and clear the crossing point (or the end of the link part
-                # decided for), accelerating from v
                 if clear_link:
-                    end = link_length[lk] if hi == np.inf else hi
-                    dist = max(d_link[i] + end, 0.0) + length[x]
-                else:
+                    t_clear = t_link
+                else:  # time to reach and clear the crossing point, accelerating from v
                     dist = max(d_link[i] + cs, 0.0) + length[x]
-                t_clear = (-v + np.sqrt(v * v + 2.0 * accel[x] * dist)) / accel[x]
+                    t_clear = (-v + np.sqrt(v * v + 2.0 * accel[x] * dist)) / accel[x]
                 if link_eta[f] < t_clear + gap_acceptance:
                     yld = True
         b = occ or yld
