@@ -20,7 +20,8 @@ from .fileio import atomic_write_text
 #: for several lines ahead, wait points inside junctions, strategic lane choice). 3: a
 #: yielding vehicle must clear the whole link part it decides for (SUMO blockedByFoe).
 #: 4: SUMO backend: a Stop sent twice no longer leaves a second hold behind the Go.
-ENGINE_REVISION = 4
+#: 5: an RV held inside a small uncontrolled junction of its zone is still asked.
+ENGINE_REVISION = 5
 
 
 def checkpoint_digests(checkpoints: Mapping[str, str]) -> dict[str, str]:

@@ -118,3 +118,34 @@ def test_yielding_vehicles_clear_the_whole_link_before_a_priority_foe_arrives(cr
     assert by_crossing[headways.index(5)] and not by_link[headways.index(5)]
     with pytest.raises(ValueError, match="yield_clearance"):
         make_engine(cross, duration=10.0, junction_mode="priority", yield_clearance="stop line")
+
+
+def test_an_rv_held_inside_a_small_junction_of_its_zone_still_awaits_a_decision():
+    # 1318569356#0 -> (junction of 1.6 m) -> 1318569356#1 (0.2 m) -> intersection 8: an RV
+    # told Stop halts just short of the line, on the small junction's internal lane. It
+    # must still be asked (before this was fixed it dropped out of the requests and stood
+    # there under its Stop for good, which starved a whole approach of intersection 8)
+    import dataclasses
+
+    from narl_highway.demand import DemandTable
+
+    base = load_scenario("colorado_springs")
+    route = ("1318569356#0", "1318569356#1", "978613917#0", "978613917#1")
+    sc = dataclasses.replace(base, demand=DemandTable(("r",), (route,), np.array([0.01])))
+    dep = Departures(time=np.array([0.0]), route=np.zeros(1, np.int32), is_rv=np.ones(1, bool),
+                     routes=sc.demand.routes, route_ids=sc.demand.route_ids, duration=120.0)
+    # a zone as long as the edge: the Stop comes early enough to halt at the line
+    eng = make_engine(sc, departures=dep, duration=120.0, junction_mode="rv", control_zone_length=120.0)
+    g = eng.graph
+    while eng.time < 60.0:
+        asked = eng.decision_requests()["vehicle"]
+        if eng.state[0] == 1 and eng._line_distance(np.array([0]))[0] <= eng.config.control_zone_length:
+            assert 0 in asked, f"t = {eng.time:g} s: the held RV is not asked (lane {g.lane_ids[eng.lane[0]]})"
+        eng.step(asked, np.zeros(len(asked), np.int8))
+    assert eng.speed[0] < 0.1
+    assert g.lane_internal[eng.lane[0]], "the scene no longer holds the RV inside the small junction"
+    xing_before = int(eng.xing[0])
+    for _ in range(20):
+        asked = eng.decision_requests()["vehicle"]
+        eng.step(asked, np.ones(len(asked), np.int8))
+    assert eng.xing[0] == xing_before + 1, "Go did not take the RV into intersection 8"

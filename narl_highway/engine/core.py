@@ -388,7 +388,12 @@ class Engine:
         rv = act[self.is_rv[act] & ~self.committed[act]]
         if len(rv) == 0:
             return np.zeros(0, np.int64)
-        rv = rv[~g.lane_internal[self.lane[rv]]]
+        # inside a controlled junction an RV is no longer controlled; inside a small
+        # uncontrolled junction of its zone it still is (a Stop can halt it there, just
+        # short of the line: left out of the requests, it would never hear Go)
+        lane = self.lane[rv]
+        in_controlled = g.lane_internal[lane] & (self._link_ctrl[np.maximum(g.lane_link[lane], 0)] >= 0)
+        rv = rv[~in_controlled]
         d = self._line_distance(rv)
         return rv[(d <= self.config.control_zone_length) & (d >= -1e-6)].astype(np.int64)
 
