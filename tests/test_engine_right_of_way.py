@@ -84,7 +84,6 @@ def test_strategic_lane_choice_before_a_short_edge():
     assert lane_ids[ln] == "978613913#0_4"
 
 
-
 def _yielding_goes_between(cross, rule: str, headway: float) -> bool:
     """A vehicle on a yielding link departs with a priority one (same arm length); a second
     priority vehicle follows ``headway`` s later. Does the yielding one enter the junction

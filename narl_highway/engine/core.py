@@ -104,6 +104,12 @@ class Engine:
         self._link_wait = np.where(cont, g.lane_length[np.maximum(first, 0)], _INF)
         self._lane_is_wait = np.zeros(g.n_lanes, bool)
         self._lane_is_wait[first[cont]] = True
+        # internal lanes of controlled junctions: an RV there has entered and is no longer
+        # controlled (inside a small uncontrolled junction of its zone it still is: a Stop
+        # can halt it there, just short of the line, and left out of the requests it would
+        # never hear Go)
+        self._lane_in_controlled = g.lane_internal & (
+            self._link_ctrl[np.maximum(g.lane_link, 0)] >= 0 if g.n_links else np.zeros(g.n_lanes, bool))
         self.metrics = MetricsRecorder(self)
         self._requests = np.zeros(0, np.int64)
         self.last_entries = _empty_entries()
@@ -384,16 +390,10 @@ class Engine:
         self.committed[pv] = False
 
     def _compute_requests(self, act: np.ndarray) -> np.ndarray:
-        g = self.graph
         rv = act[self.is_rv[act] & ~self.committed[act]]
         if len(rv) == 0:
             return np.zeros(0, np.int64)
-        # inside a controlled junction an RV is no longer controlled; inside a small
-        # uncontrolled junction of its zone it still is (a Stop can halt it there, just
-        # short of the line: left out of the requests, it would never hear Go)
-        lane = self.lane[rv]
-        in_controlled = g.lane_internal[lane] & (self._link_ctrl[np.maximum(g.lane_link[lane], 0)] >= 0)
-        rv = rv[~in_controlled]
+        rv = rv[~self._lane_in_controlled[self.lane[rv]]]
         d = self._line_distance(rv)
         return rv[(d <= self.config.control_zone_length) & (d >= -1e-6)].astype(np.int64)
 

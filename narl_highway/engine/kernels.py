@@ -271,6 +271,12 @@ def tl_phases(time, tl_offset, tl_phase_ptr, phase_duration):
 
 
 @njit(cache=True)
+def _time_to_cover(dist, v, accel):
+    """s to drive ``dist`` m from speed ``v`` at constant acceleration ``accel``."""
+    return (-v + np.sqrt(v * v + 2.0 * accel * dist)) / accel
+
+
+@njit(cache=True)
 def junction_blocked(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exit_to, app_veh, app_link, app_dist,
                      link_sig, lane, pos, speed, accel, decel, emergency, length, min_gap, is_rv, rv_cmd,
                      committed, entered_go, link_ctrl, lane_rear, lane_rear_speed, wait_lane, link_wait, mem_ptr,
@@ -337,8 +343,7 @@ def junction_blocked(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exi
         t_link = 0.0
         if clear_link:
             end = link_length[lk] if hi == np.inf else hi
-            dist = max(d_link[i] + end, 0.0) + length[x]
-            t_link = (-v + np.sqrt(v * v + 2.0 * accel[x] * dist)) / accel[x]
+            t_link = _time_to_cover(max(d_link[i] + end, 0.0) + length[x], v, accel[x])
         for r in range(foe_ptr[lk], foe_ptr[lk + 1]):
             cs = foe_cross_self[r]
             if cs < cross_lo[i] or cs >= hi:
@@ -360,8 +365,7 @@ def junction_blocked(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exi
                 if clear_link:
                     t_clear = t_link
                 else:  # time to reach and clear the crossing point, accelerating from v
-                    dist = max(d_link[i] + cs, 0.0) + length[x]
-                    t_clear = (-v + np.sqrt(v * v + 2.0 * accel[x] * dist)) / accel[x]
+                    t_clear = _time_to_cover(max(d_link[i] + cs, 0.0) + length[x], v, accel[x])
                 if link_eta[f] < t_clear + gap_acceptance:
                     yld = True
         b = occ or yld
