@@ -21,7 +21,8 @@ from .fileio import atomic_write_text
 #: yielding vehicle must clear the whole link part it decides for (SUMO blockedByFoe).
 #: 4: SUMO backend: a Stop sent twice no longer leaves a second hold behind the Go.
 #: 5: an RV held inside a small uncontrolled junction of its zone is still asked.
-ENGINE_REVISION = 5
+#: 6: lane choice follows every connection (lanes that fork) and looks 300 m ahead.
+ENGINE_REVISION = 6
 
 
 def checkpoint_digests(checkpoints: Mapping[str, str]) -> dict[str, str]:

@@ -1,4 +1,4 @@
-"""Right of way over short lanes, turns waiting inside junctions, strategic lane choice.
+"""Right of way over short lanes, turns waiting inside junctions (lane choice: test_lane_choice.py).
 
 These are the rules that made the engine agree with SUMO per intersection on Colorado
 Springs (README, "Junctions" under modelling choices); each test pins one of them down.
@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 from narl_highway.demand import Departures
-from narl_highway.engine.kernels import choose_lane
 from narl_highway.network.lanegraph import SIG_RED
 from narl_highway.scenario import load_scenario
 from narl_highway.simulation import make_engine
@@ -59,29 +58,6 @@ def test_left_turns_wait_inside_the_junction_at_the_internal_junction(cross):
     assert s["conflicts_controlled"] == 0 and s["collisions"] == 0
     assert s["arrived"] > 0.8 * s["inserted"]
     assert np.isfinite(eng._link_wait).sum() > 0
-
-
-def test_strategic_lane_choice_before_a_short_edge():
-    # 978613913#0 (42.7 m, 5 lanes) feeds the 0.8 m edge 978613913#1, whose lane 4 alone
-    # turns left into 1318569357: a left-turner must take lane 4 already on #0, or it
-    # queues on a through lane and blocks the through traffic behind it
-    sc = load_scenario("colorado_springs")
-    g = sc.lane_graph("signalized")
-    e = g.edge_index()
-    route = np.array([e["978613913#0"], e["978613913#1"], e["1318569357"]], np.int32)
-    through = np.array([e["978613913#0"], e["978613913#1"], e["1318569361#0"]], np.int32)
-    lane_ids = g.lane_ids.tolist()
-    rear = g.lane_length.copy()
-    for r, want in ((route, {"978613913#0_4"}), (through, {f"978613913#0_{i}" for i in range(4)})):
-        edges = np.r_[r]
-        ln, _ = choose_lane(0, 0, np.zeros(1, np.int32), np.array([3], np.int32), edges, g.edge_lane_ptr,
-                            g.edge_lanes, g.lane_passenger, g.conn_key, g.conn_to_lane, g.n_edges, rear)
-        assert lane_ids[ln] in want
-    # with the preferred lane full, it still takes it (a through lane would not lead on)
-    rear[g.lanes_of_edge(e["978613913#0"])[-1]] = 1.0
-    ln, _ = choose_lane(0, 0, np.zeros(1, np.int32), np.array([3], np.int32), route, g.edge_lane_ptr, g.edge_lanes,
-                        g.lane_passenger, g.conn_key, g.conn_to_lane, g.n_edges, rear)
-    assert lane_ids[ln] == "978613913#0_4"
 
 
 def _yielding_goes_between(cross, rule: str, headway: float) -> bool:

@@ -22,6 +22,7 @@ class EngineConfig:
     measure_start: float = 500.0  # s: start of the measurement window (the paper's last 1,000 s of 1,500 s)
     measure_end: float | None = None  # s: end of the window (default: the run's duration)
     max_lookahead_lanes: int = 8  # lanes searched ahead for a leader across lane ends
+    strategic_lookahead: float = 300.0  # m past an edge's end over which a vehicle prefers the lanes that lead on along its route (SUMO's LC2013 looks 10 s of driving ahead, 20 s for changes to the left: 140-280 m at 50 km/h)
     hv: VehicleType = field(default_factory=lambda: HUMAN)
     rv: VehicleType = field(default_factory=lambda: ROBOT)
 
@@ -35,6 +36,7 @@ class EngineConfig:
         positive("waiting_speed", self.waiting_speed, 5.0)
         positive("gap_acceptance", self.gap_acceptance, 30.0)
         positive("approach_horizon", self.approach_horizon, 1000.0)
+        positive("strategic_lookahead", self.strategic_lookahead, 5000.0)
         if self.yield_clearance not in ("crossing", "link"):
             raise ValueError(f"engine config: yield_clearance must be 'crossing' or 'link', got {self.yield_clearance!r}")
         if self.junction_mode not in JUNCTION_MODES:

@@ -10,7 +10,8 @@ all-pairs comparison.
 
 Simplifications against SUMO (documented in the README): no lane changing on an edge: a
 vehicle picks, when it enters an edge, the lane with the most free space among those
-that connect to its next edge (preferring lanes that lead on to the edge after next);
+that connect to its next edge and lead on farthest along its route (up to
+``strategic_lookahead`` m, :func:`.kernels.choose_lane`);
 vehicles decide at junction lines and, on links with an internal junction, at its wait
 point; right of way sees, for each lane-front vehicle, the first few junction links on
 its way within ``approach_horizon``.
@@ -196,7 +197,8 @@ class Engine:
         insert_vehicles(cand, self.time, self.config.depart_speed, self.state, self.lane, self.pos, self.speed, self.k,
                         self.insert_time, self.length, self.min_gap, self.speed_factor, self.route_base,
                         self.route_len, r.edges, g.edge_lane_ptr, g.edge_lanes, g.lane_passenger, g.lane_speed,
-                        g.conn_key, g.conn_to_lane, g.n_edges, self._lane_rear_space())
+                        g.conn_key, g.conn_to_lane, g.n_edges, self._lane_rear_space(), g.lane_length,
+                        self.config.strategic_lookahead)
 
     def _lane_rear_space(self) -> np.ndarray:
         """Per lane: free length from its start to the rearmost vehicle's rear (lane length if empty)."""
@@ -248,7 +250,8 @@ class Engine:
         gap_f, lead_f, first_link, exit_lane, app_link, app_dist = lookahead(
             fv, lane[fi], pos[fi], self.k[fv], horizon, self.route_base, self.route_len, r.edges, g.lane_internal,
             g.lane_next, g.lane_length, g.lane_passenger, g.edge_lane_ptr, g.edge_lanes, g.conn_key, g.conn_to_lane,
-            g.conn_link, g.n_edges, g.link_first_lane, lane_rear, lane_rear_speed, rear_space, c.max_lookahead_lanes)
+            g.conn_link, g.n_edges, g.link_first_lane, lane_rear, lane_rear_speed, rear_space, c.max_lookahead_lanes,
+            c.strategic_lookahead)
         gap[fi] = gap_f
         lead_v[fi] = lead_f
         # --- junction decisions ----------------------------------------------------------
@@ -354,7 +357,8 @@ class Engine:
         veh, link = transitions(act, self.time + self.dt, self.state, self.lane, self.pos, self.k, self.arrive_time,
                                 self.length, self.route_base, self.route_len, r.edges, g.lane_internal, g.lane_next,
                                 g.lane_length, g.lane_passenger, g.edge_lane_ptr, g.edge_lanes, g.conn_key, g.conn_to_lane,
-                                g.conn_link, g.n_edges, g.link_first_lane, self._lane_rear_space())
+                                g.conn_link, g.n_edges, g.link_first_lane, self._lane_rear_space(),
+                                self.config.strategic_lookahead)
         if len(veh):
             self._on_junction_entry(veh, link)
 

@@ -20,17 +20,9 @@ APPROACH_LINKS = 4
 
 
 @njit(cache=True)
-def _find_connection(conn_key, key):
-    p = np.searchsorted(conn_key, key)
-    if p < conn_key.shape[0] and conn_key[p] == key:
-        return p
-    return -1
-
-
-@njit(cache=True)
 def lookahead(fv, lane0, pos0, k0, horizon, route_base, route_len, route_edges, lane_internal, lane_next,
               lane_length, lane_passenger, edge_lane_ptr, edge_lanes, conn_key, conn_to_lane, conn_link, n_edges,
-              link_first_lane, lane_rear, lane_rear_speed, rear_space, max_depth):
+              link_first_lane, lane_rear, lane_rear_speed, rear_space, max_depth, strategic_lookahead):
     """For lane-front vehicles ``fv``: the gap to the first vehicle ahead on the lanes of
     their route (inf if none within ``horizon``), its speed, the junction link they take
     at the end of their current lane (-1 when on an internal lane or at route end), and
@@ -62,7 +54,8 @@ def lookahead(fv, lane0, pos0, k0, horizon, route_base, route_len, route_edges, 
                 if nl >= 0 and not lane_internal[nl]:
                     k += 1
                     chosen, _ = choose_lane(v, k, route_base, route_len, route_edges, edge_lane_ptr, edge_lanes,
-                                            lane_passenger, conn_key, conn_to_lane, n_edges, rear_space)
+                                            lane_passenger, conn_key, conn_to_lane, n_edges, rear_space, lane_length,
+                                            strategic_lookahead)
                     if chosen >= 0:
                         nl = chosen
                     if exit_lane[i] < 0 and first_link[i] >= 0:
@@ -70,7 +63,8 @@ def lookahead(fv, lane0, pos0, k0, horizon, route_base, route_len, route_edges, 
             else:
                 if k + 1 >= route_len[v]:
                     break
-                c = _find_connection(conn_key, np.int64(cur) * n_edges + route_edges[route_base[v] + k + 1])
+                c = route_connection(cur, v, k, route_base, route_len, route_edges, lane_length, conn_key,
+                                     conn_to_lane, n_edges, strategic_lookahead)
                 if c < 0:
                     break
                 link = conn_link[c]
@@ -94,33 +88,103 @@ def lookahead(fv, lane0, pos0, k0, horizon, route_base, route_len, route_edges, 
     return gap, lead_v, first_link, exit_lane, app_link, app_dist
 
 
+#: branches followed at once by :func:`_reach` (a lane rarely has more than two
+#: connections to the same edge, and the search stops at the look-ahead distance)
+_REACH_STACK = 32
+#: :func:`_reach` scores a continuation as edges reached x this + metres (metres < this)
+_PER_EDGE = 1e6
+#: continuations that differ by less than this (m, same number of edges) count as equal
+_REACH_TIE = 1.0
+
+
+@njit(cache=True)
+def _reach(ln, v, k, depth, dist, route_base, route_len, route_edges, lane_length, conn_key, conn_to_lane, n_edges,
+           budget):
+    """How far vehicle ``v``, on lane ``ln`` of its route edge ``k`` (``depth`` edges and
+    ``dist`` m past where the count started), can go on along its route without changing
+    lanes, following the lane's connections (all of them, where a lane forks into two
+    lanes of the next edge) to each next route edge. Scored first by the route edges
+    reached, then by metres (:data:`_PER_EDGE`), so a lane that gets through one more
+    junction wins even over a 0.2 m edge; ``inf`` once ``budget`` m are reached or the
+    route ends. SUMO's best-lanes continuation length, capped (internal lanes are left
+    out of the sum: they are a few metres)."""
+    stack_lane = np.empty(_REACH_STACK, np.int64)
+    stack_k = np.empty(_REACH_STACK, np.int64)
+    stack_n = np.empty(_REACH_STACK, np.int64)
+    stack_d = np.empty(_REACH_STACK)
+    stack_lane[0], stack_k[0], stack_n[0], stack_d[0] = ln, k, depth, dist
+    top, best = 1, depth * _PER_EDGE + dist
+    while top > 0:
+        top -= 1
+        cur, kk, n, d = stack_lane[top], stack_k[top], stack_n[top], stack_d[top]
+        if kk + 1 >= route_len[v]:
+            return np.inf
+        key = cur * n_edges + route_edges[route_base[v] + kk + 1]
+        p = np.searchsorted(conn_key, key)
+        while p < conn_key.shape[0] and conn_key[p] == key:
+            nd = d + lane_length[conn_to_lane[p]]
+            if nd >= budget:
+                return np.inf
+            best = max(best, (n + 1) * _PER_EDGE + nd)
+            if top < _REACH_STACK:
+                stack_lane[top], stack_k[top], stack_n[top], stack_d[top] = conn_to_lane[p], kk + 1, n + 1, nd
+                top += 1
+            p += 1
+    return best
+
+
+@njit(cache=True)
+def route_connection(ln, v, k, route_base, route_len, route_edges, lane_length, conn_key, conn_to_lane, n_edges,
+                     budget):
+    """The connection vehicle ``v`` takes from lane ``ln`` (of route edge ``k``) to its
+    next edge: of several to that edge, the one that leads on farthest along its route
+    (first on ties); -1 if the lane does not connect to the next edge."""
+    key = np.int64(ln) * n_edges + route_edges[route_base[v] + k + 1]
+    p = np.searchsorted(conn_key, key)
+    if p >= conn_key.shape[0] or conn_key[p] != key:
+        return -1
+    if p + 1 >= conn_key.shape[0] or conn_key[p + 1] != key:
+        return p  # the usual case: one connection
+    best, best_reach = p, -1.0
+    while p < conn_key.shape[0] and conn_key[p] == key:
+        to = conn_to_lane[p]
+        reach = np.inf if lane_length[to] >= budget else _reach(
+            to, v, k + 1, 1, lane_length[to], route_base, route_len, route_edges, lane_length, conn_key,
+            conn_to_lane, n_edges, budget)
+        if reach > best_reach + _REACH_TIE:
+            best, best_reach = p, reach
+        p += 1
+    return best
+
+
 @njit(cache=True)
 def choose_lane(v, k, route_base, route_len, route_edges, edge_lane_ptr, edge_lanes, lane_passenger, conn_key,
-                conn_to_lane, n_edges, rear):
+                conn_to_lane, n_edges, rear, lane_length, strategic_lookahead):
     """Lane of route edge ``k`` for vehicle ``v``: among the passenger lanes connecting to
-    its next edge, the one with the most free space at its start (first on ties).
+    its next edge, those that lead on farthest along its route without a lane change
+    (:func:`_reach`, counted up to ``strategic_lookahead`` m past the edge's end), and
+    of those the one with the most free space at its start (first on ties).
 
-    Preferred are lanes whose connection leads to a lane that connects onward to the edge
-    after next: SUMO's strategic lane choice, which matters before short edges (a turn
-    lane reached over a few metres is only reachable from some lanes; without this, turning
-    vehicles would queue on every lane and block the through traffic behind them)."""
+    This is SUMO's strategic lane choice (best lanes), which matters before chains of
+    short edges: a turn lane reached over a few metres, or over a ramp's short edges, is
+    only reachable from some lanes; without it, turning vehicles would queue on every
+    lane and block the through traffic behind them. A lane that leads on for the whole
+    look-ahead counts as good as any: SUMO's vehicles take it and change lanes later."""
     edge = route_edges[route_base[v] + k]
-    nxt = route_edges[route_base[v] + k + 1] if k + 1 < route_len[v] else -1
-    nn = route_edges[route_base[v] + k + 2] if k + 2 < route_len[v] else -1
-    best, best_space, best_tier = -1, -np.inf, 2
+    last = k + 1 >= route_len[v]
+    best, best_space, best_reach = -1, -np.inf, -1.0
     for r in range(edge_lane_ptr[edge], edge_lane_ptr[edge + 1]):
         ln = edge_lanes[r]
         if not lane_passenger[ln]:
             continue
-        tier = 0
-        if nxt >= 0:
-            c = _find_connection(conn_key, np.int64(ln) * n_edges + nxt)
-            if c < 0:
-                continue
-            if nn >= 0 and _find_connection(conn_key, np.int64(conn_to_lane[c]) * n_edges + nn) < 0:
-                tier = 1
-        if tier < best_tier or (tier == best_tier and rear[ln] > best_space):
-            best, best_space, best_tier = ln, rear[ln], tier
+        reach = np.inf
+        if not last:
+            reach = _reach(ln, v, k, 0, 0.0, route_base, route_len, route_edges, lane_length, conn_key, conn_to_lane,
+                           n_edges, strategic_lookahead)
+            if reach <= 0.0:
+                continue  # no connection to the next edge
+        if reach > best_reach + _REACH_TIE or (reach >= best_reach - _REACH_TIE and rear[ln] > best_space):
+            best, best_space, best_reach = ln, rear[ln], reach
     return best, best_space
 
 
@@ -138,7 +202,7 @@ def lane_rear_space(act, lane, pos, length, lane_length):
 @njit(cache=True)
 def insert_vehicles(cand, time_now, depart_speed, state, lane, pos, speed, k, insert_time, length, min_gap,
                     speed_factor, route_base, route_len, route_edges, edge_lane_ptr, edge_lanes, lane_passenger,
-                    lane_speed, conn_key, conn_to_lane, n_edges, rear):
+                    lane_speed, conn_key, conn_to_lane, n_edges, rear, lane_length, strategic_lookahead):
     """Insert due departures (``cand``, in departure order) FIFO per origin edge: a vehicle
     that finds no room blocks the ones behind it on the same edge this step."""
     blocked = np.zeros(edge_lane_ptr.shape[0] - 1, np.bool_)
@@ -149,7 +213,7 @@ def insert_vehicles(cand, time_now, depart_speed, state, lane, pos, speed, k, in
         if blocked[edge]:
             continue
         ln, space = choose_lane(v, 0, route_base, route_len, route_edges, edge_lane_ptr, edge_lanes, lane_passenger,
-                                conn_key, conn_to_lane, n_edges, rear)
+                                conn_key, conn_to_lane, n_edges, rear, lane_length, strategic_lookahead)
         if ln < 0 or space < length[v] + min_gap[v]:
             blocked[edge] = True
             continue
@@ -167,7 +231,7 @@ def insert_vehicles(cand, time_now, depart_speed, state, lane, pos, speed, k, in
 @njit(cache=True)
 def transitions(act, t_end, state, lane, pos, k, arrive_time, length, route_base, route_len, route_edges,
                 lane_internal, lane_next, lane_length, lane_passenger, edge_lane_ptr, edge_lanes, conn_key, conn_to_lane,
-                conn_link, n_edges, link_first_lane, rear):
+                conn_link, n_edges, link_first_lane, rear, strategic_lookahead):
     """Carry vehicles past lane ends: into junction links (returned as entry events),
     along internal lanes, onto the next edge (choosing its lane), or off the network."""
     n_entries = 0
@@ -189,7 +253,8 @@ def transitions(act, t_end, state, lane, pos, k, arrive_time, length, route_base
                 else:
                     k[v] += 1
                     new_lane, _ = choose_lane(v, k[v], route_base, route_len, route_edges, edge_lane_ptr, edge_lanes,
-                                              lane_passenger, conn_key, conn_to_lane, n_edges, rear)
+                                              lane_passenger, conn_key, conn_to_lane, n_edges, rear, lane_length,
+                                              strategic_lookahead)
                     if new_lane < 0:
                         new_lane = nl
                     lane[v] = new_lane
@@ -203,7 +268,8 @@ def transitions(act, t_end, state, lane, pos, k, arrive_time, length, route_base
                     arrive_time[v] = t_end
                     lane[v] = -1
                     break
-                c = _find_connection(conn_key, np.int64(ln) * n_edges + route_edges[route_base[v] + k[v] + 1])
+                c = route_connection(ln, v, k[v], route_base, route_len, route_edges, lane_length, conn_key,
+                                     conn_to_lane, n_edges, strategic_lookahead)
                 link = conn_link[c]  # our lane choice guarantees a connection
                 lane[v] = link_first_lane[link]
                 pos[v] = excess

@@ -22,7 +22,7 @@ import numpy as np
 from ..fileio import atomic_write_bytes
 from .netxml import NetworkError, RawNet, read_net
 
-COMPILER_VERSION = 3
+COMPILER_VERSION = 4
 
 #: connection ``dir`` codes
 DIR_CODES = {"s": 0, "l": 1, "r": 2, "t": 3, "L": 4, "R": 5}
@@ -57,7 +57,7 @@ class LaneGraph:
     lane_next: np.ndarray  # int32 [L] internal lanes: the lane that follows (internal or normal); -1 otherwise
     lane_link: np.ndarray  # int32 [L] internal lanes: their link; -1 otherwise
     lane_link_offset: np.ndarray  # float64 [L] distance from the link's start to this lane's start
-    # connections from normal lanes, sorted by key = from_lane * E + to_edge -------------------
+    # connections from normal lanes, sorted by key = from_lane * E + to_edge (a key repeats where a lane forks)
     conn_key: np.ndarray  # int64 [C]
     conn_from_lane: np.ndarray  # int32 [C]
     conn_to_edge: np.ndarray  # int32 [C]
@@ -273,14 +273,10 @@ def compile_lane_graph(net: RawNet, digest: str = "") -> LaneGraph:
             link_tl[link], link_tl_index[link] = tl_index[c.tl], c.link_index
         if lane_pass[from_lane] and lane_pass[to_lane]:
             conns.append((from_lane * E + e_index[c.to_edge], from_lane, e_index[c.to_edge], to_lane, link))
-    # dedupe (lane, to_edge): keep the first connection (rightmost target lane)
+    # sorted by (lane, to_edge): a lane's connections to one edge (a lane that forks into
+    # two lanes of the next edge) are adjacent, rightmost target lane first
     conns.sort()
-    seen, uniq = set(), []
-    for row in conns:
-        if row[0] not in seen:
-            seen.add(row[0])
-            uniq.append(row)
-    conn = np.array(uniq, dtype=np.int64).reshape(-1, 5)
+    conn = np.array(conns, dtype=np.int64).reshape(-1, 5)
 
     # walk each link's internal lanes: lane -> link, offset; total length
     lane_len_a = np.array(lane_len)
