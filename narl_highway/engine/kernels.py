@@ -88,9 +88,6 @@ def lookahead(fv, lane0, pos0, k0, horizon, route_base, route_len, route_edges, 
     return gap, lead_v, first_link, exit_lane, app_link, app_dist
 
 
-#: branches followed at once by :func:`_reach` (a lane rarely has more than two
-#: connections to the same edge, and the search stops at the look-ahead distance)
-_REACH_STACK = 32
 #: :func:`_reach` scores a continuation as edges reached x this + metres (metres < this)
 _PER_EDGE = 1e6
 #: continuations that differ by less than this (m, same number of edges) count as equal
@@ -98,16 +95,53 @@ _REACH_TIE = 1.0
 
 
 @njit(cache=True)
+def _walk(ln, v, k, depth, dist, route_base, route_len, route_edges, lane_length, conn_key, conn_to_lane, n_edges,
+          budget):
+    """Follow vehicle ``v``'s route from lane ``ln`` of its route edge ``k`` without a lane
+    change, ``depth`` edges and ``dist`` m past where the count started. Returns the
+    score of :func:`_reach`, or, where the lane forks into two lanes of the next route
+    edge, -1 with the lane, route index, depth and distance there, for :func:`_reach`
+    to search the branches from."""
+    while True:
+        if k + 1 >= route_len[v]:
+            return np.inf, ln, k, depth, dist
+        key = ln * n_edges + route_edges[route_base[v] + k + 1]
+        p = np.searchsorted(conn_key, key)
+        if p >= conn_key.shape[0] or conn_key[p] != key:
+            return depth * _PER_EDGE + dist, ln, k, depth, dist
+        if p + 1 < conn_key.shape[0] and conn_key[p + 1] == key:
+            return -1.0, ln, k, depth, dist
+        ln = conn_to_lane[p]
+        dist += lane_length[ln]
+        depth += 1
+        k += 1
+        if dist >= budget:
+            return np.inf, ln, k, depth, dist
+
+
+#: branches followed at once past a fork by :func:`_reach` (a lane rarely has more than
+#: two connections to the same edge, and the search stops at the look-ahead distance)
+_REACH_STACK = 32
+
+
+@njit(cache=True)
 def _reach(ln, v, k, depth, dist, route_base, route_len, route_edges, lane_length, conn_key, conn_to_lane, n_edges,
            budget):
     """How far vehicle ``v``, on lane ``ln`` of its route edge ``k`` (``depth`` edges and
     ``dist`` m past where the count started), can go on along its route without changing
-    lanes, following the lane's connections (all of them, where a lane forks into two
+    lanes, following the lane's connections (all branches, where a lane forks into two
     lanes of the next edge) to each next route edge. Scored first by the route edges
     reached, then by metres (:data:`_PER_EDGE`), so a lane that gets through one more
     junction wins even over a 0.2 m edge; ``inf`` once ``budget`` m are reached or the
     route ends. SUMO's best-lanes continuation length, capped (internal lanes are left
-    out of the sum: they are a few metres)."""
+    out of the sum: they are a few metres).
+
+    The walk is a plain loop up to the first fork (most lanes never meet one within the
+    look-ahead); from a fork on, a depth-first search over the branches."""
+    score, ln, k, depth, dist = _walk(ln, v, k, depth, dist, route_base, route_len, route_edges, lane_length,
+                                      conn_key, conn_to_lane, n_edges, budget)
+    if score >= 0.0:
+        return score
     stack_lane = np.empty(_REACH_STACK, np.int64)
     stack_k = np.empty(_REACH_STACK, np.int64)
     stack_n = np.empty(_REACH_STACK, np.int64)
