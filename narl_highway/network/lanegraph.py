@@ -118,7 +118,9 @@ class LaneGraph:
         return self.edge_lanes[self.edge_lane_ptr[edge] : self.edge_lane_ptr[edge + 1]]
 
     def connection(self, from_lane: np.ndarray, to_edge: np.ndarray) -> np.ndarray:
-        """Vectorized lookup of the connection row for (lane, next edge); -1 where none."""
+        """Vectorized lookup of a connection row for (lane, next edge); -1 where none. Where a
+        lane forks into two lanes of that edge this is the first row (rightmost target
+        lane); the engine picks among a fork's rows with ``kernels.route_connection``."""
         key = np.asarray(from_lane, dtype=np.int64) * self.n_edges + np.asarray(to_edge, dtype=np.int64)
         pos = np.searchsorted(self.conn_key, key)
         pos = np.minimum(pos, len(self.conn_key) - 1)
