@@ -95,6 +95,40 @@ def test_yielding_vehicles_clear_the_whole_link_before_a_priority_foe_arrives(cr
         make_engine(cross, duration=10.0, junction_mode="priority", yield_clearance="stop line")
 
 
+def _minor_entry_in_a_stream(cross, time_to_impatience: float, headway: float = 4.0, n: int = 50) -> float:
+    """A vehicle on a yielding link departs with a priority stream of ``n`` vehicles at
+    ``headway`` s (too short a gap for the whole-link window); when does it enter?"""
+    routes = cross.demand.routes
+    minor, major = 0, 2  # A1B1 -> B1C1 yields to B0B1 -> B1B2 at B1
+    dep = Departures(time=np.r_[0.0, np.arange(n) * headway], route=np.r_[minor, np.full(n, major)].astype(np.int32),
+                     is_rv=np.zeros(n + 1, bool), routes=routes, route_ids=cross.demand.route_ids, duration=400.0)
+    eng = make_engine(cross, departures=dep, duration=400.0, junction_mode="priority",
+                      time_to_impatience=time_to_impatience)
+    entered = None
+    while not eng.done:
+        eng.step()
+        if entered is None and eng.lane[0] >= 0 and eng.graph.lane_internal[eng.lane[0]]:
+            entered = eng.time
+        assert not eng.collisions_now().any()
+    s = eng.metrics.summary()
+    # the priority vehicle it went in front of braked for it (it could stop comfortably)
+    assert s["conflicts"] == 0 and s["arrived"] == n + 1
+    return entered
+
+
+def test_impatience_lets_a_vehicle_that_has_stood_long_force_a_gap(cross):
+    # SUMO (MSLink::blockedByFoe with MSBaseVehicle::getImpatience): the longer a vehicle
+    # has stood, the later it takes each priority foe that can still stop to arrive, so
+    # it goes in front of one a patient vehicle waits for; the foe brakes
+    stream_end = 49 * 4.0
+    patient = _minor_entry_in_a_stream(cross, 0.0)
+    assert patient > stream_end  # without impatience it waits for the stream to pass
+    quick, slow = _minor_entry_in_a_stream(cross, 100.0), _minor_entry_in_a_stream(cross, 300.0)
+    assert quick < slow < stream_end
+    with pytest.raises(ValueError, match="time_to_impatience"):
+        make_engine(cross, duration=10.0, junction_mode="priority", time_to_impatience=-1.0)
+
+
 def test_an_rv_held_inside_a_small_junction_of_its_zone_still_awaits_a_decision():
     # 1318569356#0 -> (junction of 1.6 m) -> 1318569356#1 (0.2 m) -> intersection 8: an RV
     # told Stop halts just short of the line, on the small junction's internal lane. It

@@ -76,6 +76,7 @@ class Engine:
         self.xing = routes.xing_ptr[self.route].astype(np.int32)  # next controlled crossing
         self.xing_end = routes.xing_ptr[self.route + 1].astype(np.int32)
         self.zone_wait = np.zeros(n)  # s waited in the current control zone
+        self.stand_time = np.zeros(n)  # s stood still without a break (SUMO's getWaitingTime), for impatience
         self.rv_cmd = np.full(n, NO_COMMAND, np.int8)
         self.committed = np.zeros(n, bool)  # RV past the point where it can still stop
         self.hold = np.zeros(n)  # s held stopped under a Stop command in the current zone
@@ -312,6 +313,7 @@ class Engine:
         v_new = np.minimum(v_new, np.maximum(stop_dist - c.stop_line_margin, 0.0) / dt)
         self.speed[act] = v_new
         self.pos[act] = pos + v_new * dt
+        self.stand_time[act] = np.where(v_new < c.waiting_speed, self.stand_time[act] + dt, 0.0)
         self._transitions(act)
 
     def _junction_blocked(self, act, veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exit_to, app_veh,
@@ -331,7 +333,17 @@ class Engine:
             g.lane_link, g.foe_ptr,
             g.foe_link, g.foe_yield, g.foe_cross_self, g.foe_cross_other, g.n_links, self.dt,
             c.gap_acceptance, c.approach_horizon, c.keep_clear, self._rv_mode, c.waiting_speed,
-            g.link_length, c.yield_clearance == "link")
+            g.link_length, c.yield_clearance == "link", self._impatience(veh))
+
+    def _impatience(self, veh: np.ndarray) -> np.ndarray:
+        """Impatience of every vehicle slot, 0-1 (only ``veh``'s entries are read): the time it
+        has stood still over ``time_to_impatience`` (SUMO's ``MSBaseVehicle::getImpatience``
+        with a vType impatience of 0)."""
+        tti = self.config.time_to_impatience
+        out = np.zeros(len(self.speed))
+        if tti > 0 and len(veh):
+            out[veh] = np.minimum(self.stand_time[veh] / tti, 1.0)
+        return out
 
     def _link_signals(self) -> np.ndarray:
         """Signal code of every link now; -1 for links without a signal (or not in signal mode)."""

@@ -18,6 +18,11 @@ from ..semantics import GO, STOP
 #: arrival to right of way there
 APPROACH_LINKS = 4
 
+#: s added to the arrival of an approaching foe that can still stop before its line, for
+#: a fully impatient vehicle (SUMO's ``arrivalTimeBraking`` for such a foe: "arbitrarily
+#: large", kept at 30 s so that a fractional impatience moves the arrival in proportion)
+IMPATIENCE_BRAKING_DELAY = 30.0
+
 
 @njit(cache=True)
 def lookahead(fv, lane0, pos0, k0, horizon, route_base, route_len, route_edges, lane_internal, lane_next,
@@ -382,7 +387,7 @@ def junction_blocked(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exi
                      committed, entered_go, link_ctrl, lane_rear, lane_rear_speed, wait_lane, link_wait, mem_ptr,
                      members, lane_link_offset, lane_link, foe_ptr, foe_link, foe_yield, foe_cross_self, foe_cross_other,
                      n_links, dt, gap_acceptance, approach_horizon, keep_clear, rv_mode, waiting_speed,
-                     link_length, clear_link):
+                     link_length, clear_link, impatience):
     """Must each vehicle ``veh`` halt instead of going on into ``link``?
 
     An entry is a decision at a stop line (``at_wait`` False: ``d_stop`` = ``d_link`` = the
@@ -399,7 +404,12 @@ def junction_blocked(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exi
     priority foe that arrives at its line (foes held by a red are not counted) less than
     ``gap_acceptance`` s after this vehicle, accelerating from its speed, has left the link
     part it decides for (``clear_link``, SUMO's rule: the whole link, or up to the wait
-    point when decided at the line of a cont link) or only the crossing point. At a line,
+    point when decided at the line of a cont link) or only the crossing point. A vehicle's
+    ``impatience`` (0-1, from how long it has stood, SUMO's ``getImpatience``) moves each
+    foe's arrival towards the time it would arrive braking: ``IMPATIENCE_BRAKING_DELAY``
+    s later for a foe that can still stop before its line (SUMO's
+    ``arrivalTimeBraking``), so a vehicle that has stood long takes gaps a patient one
+    refuses and the priority foe brakes for it. At a line,
     the exit lane and (for a cont link) the room before the wait point must be free (keep
     clear). In rv mode an RV's Go overrides all of this
     (also at the wait point of the link it entered on Go), a Stop halts it at the line
@@ -414,15 +424,31 @@ def junction_blocked(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exi
     hopeless = np.zeros(n, np.bool_)
     override = np.zeros(n, np.bool_)  # RV Go or forced commit: never arbitrated away
     hi_eff = cross_hi.copy()
+    # per link, the earliest arrival of an approaching vehicle: at its speed, and braking
+    # from now at its comfortable deceleration (what an impatient vehicle assumes). An
+    # impatient vehicle mixes the two minima, a lower bound on the earliest mixed arrival
+    # (so it never takes a gap that SUMO's per-foe mix would refuse)
     link_eta = np.full(n_links, np.inf)
+    link_eta_braking = np.full(n_links, np.inf)
     for i in range(app_veh.shape[0]):
-        v = speed[app_veh[i]]
+        a = app_veh[i]
+        v = speed[a]
         for j in range(app_link.shape[1]):
             lk = app_link[i, j]
-            if lk >= 0 and v > 1.0 and app_dist[i, j] < approach_horizon:
-                t = app_dist[i, j] / v
+            d = app_dist[i, j]
+            if lk >= 0 and v > 1.0 and d < approach_horizon:
+                t = d / v
                 if t < link_eta[lk]:
                     link_eta[lk] = t
+                # it sees a vehicle that enters now one step later, so it must be able
+                # to stop comfortably from there
+                if v * v <= 2.0 * decel[a] * (d - v * dt):
+                    tb = t + IMPATIENCE_BRAKING_DELAY
+                else:  # it cannot: it arrives braking, at sqrt(v2)
+                    v2 = max(v * v - 2.0 * decel[a] * d, 0.0)
+                    tb = max(t, d / (0.5 * (v + np.sqrt(v2))))
+                if tb < link_eta_braking[lk]:
+                    link_eta_braking[lk] = tb
     for i in range(n):
         x = veh[i]
         v = speed[x]
@@ -466,7 +492,9 @@ def junction_blocked(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exi
                     t_clear = t_link
                 else:  # time to reach and clear the crossing point, accelerating from v
                     t_clear = _time_to_cover(max(d_link[i] + cs, 0.0) + length[x], v, accel[x])
-                if link_eta[f] < t_clear + gap_acceptance:
+                imp = impatience[x]
+                eta = link_eta[f] if imp <= 0.0 else (1.0 - imp) * link_eta[f] + imp * link_eta_braking[f]
+                if eta < t_clear + gap_acceptance:
                     yld = True
         b = occ or yld
         if s >= 0:
