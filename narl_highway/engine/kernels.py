@@ -18,6 +18,17 @@ from ..semantics import GO, STOP
 #: arrival to right of way there
 APPROACH_LINKS = 4
 
+
+@njit(cache=True)
+def _find_connection(conn_key, key):
+    """Row of the first connection with ``key`` (lane * edges + next edge); -1 if none.
+    A lane that forks into two lanes of the next edge has adjacent rows with that key."""
+    p = np.searchsorted(conn_key, key)
+    if p < conn_key.shape[0] and conn_key[p] == key:
+        return p
+    return -1
+
+
 #: s added to the arrival of an approaching foe that can still stop before its line, for
 #: a fully impatient vehicle (SUMO's ``arrivalTimeBraking`` for such a foe: "arbitrarily
 #: large", kept at 30 s so that a fractional impatience moves the arrival in proportion)
@@ -111,8 +122,8 @@ def _walk(ln, v, k, depth, dist, route_base, route_len, route_edges, lane_length
         if k + 1 >= route_len[v]:
             return np.inf, ln, k, depth, dist
         key = ln * n_edges + route_edges[route_base[v] + k + 1]
-        p = np.searchsorted(conn_key, key)
-        if p >= conn_key.shape[0] or conn_key[p] != key:
+        p = _find_connection(conn_key, key)
+        if p < 0:
             return depth * _PER_EDGE + dist, ln, k, depth, dist
         if p + 1 < conn_key.shape[0] and conn_key[p + 1] == key:
             return -1.0, ln, k, depth, dist
@@ -159,8 +170,8 @@ def _reach(ln, v, k, depth, dist, route_base, route_len, route_edges, lane_lengt
         if kk + 1 >= route_len[v]:
             return np.inf
         key = cur * n_edges + route_edges[route_base[v] + kk + 1]
-        p = np.searchsorted(conn_key, key)
-        while p < conn_key.shape[0] and conn_key[p] == key:
+        p = _find_connection(conn_key, key)
+        while 0 <= p < conn_key.shape[0] and conn_key[p] == key:
             nd = d + lane_length[conn_to_lane[p]]
             if nd >= budget:
                 return np.inf
@@ -179,8 +190,8 @@ def route_connection(ln, v, k, route_base, route_len, route_edges, lane_length, 
     next edge: of several to that edge, the one that leads on farthest along its route
     (first on ties); -1 if the lane does not connect to the next edge."""
     key = np.int64(ln) * n_edges + route_edges[route_base[v] + k + 1]
-    p = np.searchsorted(conn_key, key)
-    if p >= conn_key.shape[0] or conn_key[p] != key:
+    p = _find_connection(conn_key, key)
+    if p < 0:
         return -1
     if p + 1 >= conn_key.shape[0] or conn_key[p + 1] != key:
         return p  # the usual case: one connection
