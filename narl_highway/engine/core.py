@@ -333,17 +333,7 @@ class Engine:
             g.lane_link, g.foe_ptr,
             g.foe_link, g.foe_yield, g.foe_cross_self, g.foe_cross_other, g.n_links, self.dt,
             c.gap_acceptance, c.approach_horizon, c.keep_clear, self._rv_mode, c.waiting_speed,
-            g.link_length, c.yield_clearance == "link", self._impatience(veh))
-
-    def _impatience(self, veh: np.ndarray) -> np.ndarray:
-        """Impatience of every vehicle slot, 0-1 (only ``veh``'s entries are read): the time it
-        has stood still over ``time_to_impatience`` (SUMO's ``MSBaseVehicle::getImpatience``
-        with a vType impatience of 0)."""
-        tti = self.config.time_to_impatience
-        out = np.zeros(len(self.speed))
-        if tti > 0 and len(veh):
-            out[veh] = np.minimum(self.stand_time[veh] / tti, 1.0)
-        return out
+            g.link_length, c.yield_clearance == "link", self.stand_time, c.time_to_impatience)
 
     def _link_signals(self) -> np.ndarray:
         """Signal code of every link now; -1 for links without a signal (or not in signal mode)."""

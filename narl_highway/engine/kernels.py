@@ -398,7 +398,7 @@ def junction_blocked(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exi
                      committed, entered_go, link_ctrl, lane_rear, lane_rear_speed, wait_lane, link_wait, mem_ptr,
                      members, lane_link_offset, lane_link, foe_ptr, foe_link, foe_yield, foe_cross_self, foe_cross_other,
                      n_links, dt, gap_acceptance, approach_horizon, keep_clear, rv_mode, waiting_speed,
-                     link_length, clear_link, impatience):
+                     link_length, clear_link, stand_time, time_to_impatience):
     """Must each vehicle ``veh`` halt instead of going on into ``link``?
 
     An entry is a decision at a stop line (``at_wait`` False: ``d_stop`` = ``d_link`` = the
@@ -416,8 +416,9 @@ def junction_blocked(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exi
     ``gap_acceptance`` s after this vehicle, accelerating from its speed, has left the link
     part it decides for (``clear_link``, SUMO's rule: the whole link, or up to the wait
     point when decided at the line of a cont link) or only the crossing point. A vehicle's
-    ``impatience`` (0-1, from how long it has stood, SUMO's ``getImpatience``) moves each
-    foe's arrival towards the time it would arrive braking: ``IMPATIENCE_BRAKING_DELAY``
+    impatience (``stand_time`` over ``time_to_impatience``, at most 1; 0 when that is 0:
+    SUMO's ``getImpatience`` with a vType impatience of 0) moves each foe's arrival
+    towards the time it would arrive braking: ``IMPATIENCE_BRAKING_DELAY``
     s later for a foe that can still stop before its line (SUMO's
     ``arrivalTimeBraking``), so a vehicle that has stood long takes gaps a patient one
     refuses and the priority foe brakes for it. At a line,
@@ -439,6 +440,7 @@ def junction_blocked(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exi
     # from now at its comfortable deceleration (what an impatient vehicle assumes). An
     # impatient vehicle mixes the two minima, a lower bound on the earliest mixed arrival
     # (so it never takes a gap that SUMO's per-foe mix would refuse)
+    impatient = time_to_impatience > 0.0
     link_eta = np.full(n_links, np.inf)
     link_eta_braking = np.full(n_links, np.inf)
     for i in range(app_veh.shape[0]):
@@ -451,6 +453,8 @@ def junction_blocked(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exi
                 t = d / v
                 if t < link_eta[lk]:
                     link_eta[lk] = t
+                if not impatient:
+                    continue
                 # it sees a vehicle that enters now one step later, so it must be able
                 # to stop comfortably from there
                 if v * v <= 2.0 * decel[a] * (d - v * dt):
@@ -475,6 +479,7 @@ def junction_blocked(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exi
             if v * v / (2.0 * decel[x]) > reach - 0.5 or (v + accel[x] * dt) * dt >= reach:
                 hi = np.inf
         hi_eff[i] = hi
+        imp = min(stand_time[x] / time_to_impatience, 1.0) if impatient else 0.0
         # SUMO's rule: the time to leave the link part decided for (the whole link, or up
         # to the wait point), accelerating from v; the same for every foe of the link
         t_link = 0.0
@@ -503,7 +508,6 @@ def junction_blocked(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exi
                     t_clear = t_link
                 else:  # time to reach and clear the crossing point, accelerating from v
                     t_clear = _time_to_cover(max(d_link[i] + cs, 0.0) + length[x], v, accel[x])
-                imp = impatience[x]
                 eta = link_eta[f] if imp <= 0.0 else (1.0 - imp) * link_eta[f] + imp * link_eta_braking[f]
                 if eta < t_clear + gap_acceptance:
                     yld = True
