@@ -223,12 +223,13 @@ def test_csv_round_trip_keeps_keys_and_numbers(tmp_path):
     assert math.isnan(back["mean_waiting"]) and back["passages"] == row["passages"]
 
 
-def test_seed_stable_pairs_separate_near_ties_from_disagreement():
-    args = cc.resolve_args(quick=True, seeds=(0, 1), scales=(1.0,), controllers=("hv_signalized", "fcfs", "always_go"))
+def test_controller_pairs_separate_near_ties_from_disagreement():
+    args = cc.resolve_args(quick=True, seeds=(0, 1, 2), scales=(1.0,),
+                           controllers=("hv_signalized", "fcfs", "always_go"))
     waits = {  # (controller, backend): waiting per seed
-        ("hv_signalized", "light"): (20, 21), ("hv_signalized", "sumo"): (19, 19.5),
-        ("fcfs", "light"): (10, 12), ("fcfs", "sumo"): (13, 11),  # FCFS/always-Go: a tie in SUMO
-        ("always_go", "light"): (11, 13), ("always_go", "sumo"): (12, 12),
+        ("hv_signalized", "light"): (20, 21, 22), ("hv_signalized", "sumo"): (19, 19.5, 20),
+        ("fcfs", "light"): (10, 12, 11), ("fcfs", "sumo"): (13, 11, 12),
+        ("always_go", "light"): (11, 13, 12.5), ("always_go", "sumo"): (12, 12, 12.3),
     }
     rows = []
     for (c, b), ws in waits.items():
@@ -236,11 +237,27 @@ def test_seed_stable_pairs_separate_near_ties_from_disagreement():
             row = dict(zip(cc.KEY_COLUMNS, args.key(c, 1.0, seed, b)))
             row.update(status="ok", mean_waiting=float(w))
             rows.append(row)
-    pairs = {(a, b): (ol, os_) for a, b, ol, os_ in cc.seed_stable_pairs(rows, args)[1.0]}
-    assert pairs[("hv_signalized", "fcfs")] == (">", ">")
-    assert pairs[("hv_signalized", "always_go")] == (">", ">")
-    assert pairs[("fcfs", "always_go")] == ("<", "mixed")
-    # a missing run: no order rather than a guess
+    pairs = {(p["a"], p["b"]): p for p in cc.controller_pairs(rows, args)[1.0]}
+    # FCFS - always-Go in the light engine: -1, -1, -1.5 s per seed; t(0.975, 2) = 4.3027
+    p = pairs[("fcfs", "always_go")]
+    d = np.array([-1.0, -1.0, -1.5])
+    assert p["light"]["n"] == 3 and p["light"]["mean"] == pytest.approx(d.mean())
+    assert p["light"]["half"] == pytest.approx(4.302653 * d.std(ddof=1) / np.sqrt(3), rel=1e-5)
+    assert p["light"]["order"] == "<"  # -1.17 +- 0.72: ordered
+    assert p["sumo"]["order"] == "tie"  # +1, -1, -0.3: the interval holds 0
+    assert pairs[("hv_signalized", "fcfs")]["light"]["order"] == ">"
+    assert pairs[("hv_signalized", "fcfs")]["sumo"]["order"] == ">"
+    g = cc.pair_summary(list(pairs.values()))
+    assert {(q["a"], q["b"]) for q in g["agree"]} == {("hv_signalized", "fcfs"), ("hv_signalized", "always_go")}
+    assert [(q["a"], q["b"]) for q in g["one_sided"]] == [("fcfs", "always_go")]
+    assert g["disagree"] == [] and g["tied"] == []
+    # the backends ordering a pair opposite ways is a disagreement
+    flipped = [dict(r, mean_waiting=5.0) if (r["controller"] == "hv_signalized" and r["backend"] == "sumo") else r
+               for r in rows]
+    g = cc.pair_summary(cc.controller_pairs(flipped, args)[1.0])
+    assert ("hv_signalized", "fcfs") in {(q["a"], q["b"]) for q in g["disagree"]}
+    # a missing run voids the pair in that backend rather than shrinking it to fewer seeds
     rows = [r for r in rows if not (r["controller"] == "fcfs" and r["backend"] == "sumo" and r["seed"] == 1)]
-    pairs = {(a, b): (ol, os_) for a, b, ol, os_ in cc.seed_stable_pairs(rows, args)[1.0]}
-    assert pairs[("fcfs", "always_go")] == ("<", None)
+    p = {(q["a"], q["b"]): q for q in cc.controller_pairs(rows, args)[1.0]}[("fcfs", "always_go")]
+    assert p["sumo"]["order"] is None and p["light"]["order"] == "<"
+    assert all(q is not p for ps in cc.pair_summary([p]).values() for q in ps)

@@ -30,7 +30,10 @@ pooled over points, the throughput ratio (arrivals light/SUMO) and the wall-cloc
 of the two backends (seconds in ``run`` only: the SUMO figure includes mirroring SUMO's
 state into the shared arrays, not the process start). Targets (issue 5): the same
 controller ranking at every scale, Spearman >= 0.9 on waiting, and every HV-only point
-within a factor 1.5.
+within a factor 1.5. Beside the ranking target, :func:`controller_pairs` says which pairs
+of controllers each backend can order at all with the seeds run (a paired t-interval of
+their waiting difference that excludes 0), so that a flipped near-tie is told apart from
+a disagreement.
 """
 from __future__ import annotations
 
@@ -47,7 +50,8 @@ from narl_highway.plots import pyplot, save_png
 from narl_highway.results_folder import check_settings, checkpoint_digests
 
 __all__ = ["ValidateArgs", "QUICK", "RULE_CONTROLLERS", "HV_ONLY", "resolve_args", "preflight", "run_point",
-           "run_validation", "aggregate", "agreement", "spearman", "kendall", "pearson", "write_report",
+           "run_validation", "aggregate", "agreement", "controller_pairs", "pair_summary", "spearman", "kendall",
+           "pearson", "write_report",
            "read_rows", "write_rows", "LABELS"]
 
 #: controller -> (junction mode, uses the RV rate, rule controller name or None)
@@ -552,29 +556,61 @@ def agreement(agg: dict, methods: Sequence[str], scales: Sequence[float]) -> dic
     return res
 
 
-def seed_stable_pairs(rows: Sequence[dict], args: ValidateArgs) -> dict:
-    """Per scale, for every pair of controllers: their order by waiting in each backend,
-    ``"<"`` or ``">"`` when it is the same in every seed, ``"mixed"`` when the seeds
-    disagree (a near-tie that the ranking target cannot resolve), ``None`` without data.
-    A diagnostic beside the ranking target, not a replacement for it."""
+#: Two-sided confidence level of the paired seed differences in :func:`controller_pairs`.
+PAIR_CONFIDENCE = 0.95
+
+
+def controller_pairs(rows: Sequence[dict], args: ValidateArgs) -> dict:
+    """Per scale, for every pair of controllers ``(a, b)``: the paired difference of their
+    waiting, ``a - b``, per backend over the seeds (the same seed draws the same departures
+    for every controller, so a seed is a pair), as ``{"n", "mean", "half"}`` with ``half``
+    the half-width of the :data:`PAIR_CONFIDENCE` t-interval, and ``"order"``: ``"<"`` or
+    ``">"`` when that interval excludes 0, ``"tie"`` when it does not (a near-tie that the
+    ranking target cannot resolve with these seeds), ``None`` with fewer than 2 seeds or a
+    missing run. A diagnostic beside the ranking target, not a replacement for it.
+
+    Written here rather than with ``scipy.stats.ttest_rel`` because the report needs the
+    interval, not a p-value, and a missing seed must void the pair rather than shrink it."""
+    from scipy.stats import t as student_t
+
     by_key = {_row_key(r): r for r in rows if r["status"] == "ok"}
 
-    def order(a: str, b: str, sc: float, backend: str):
-        diffs = []
+    def diff(a: str, b: str, sc: float, backend: str) -> dict:
+        ds = []
         for s in args.seeds:
             ra, rb = by_key.get(args.key(a, sc, s, backend)), by_key.get(args.key(b, sc, s, backend))
             if ra is None or rb is None or not (math.isfinite(ra["mean_waiting"]) and math.isfinite(rb["mean_waiting"])):
-                return None
-            diffs.append(ra["mean_waiting"] - rb["mean_waiting"])
-        if all(d < 0 for d in diffs):
-            return "<"
-        if all(d > 0 for d in diffs):
-            return ">"
-        return "mixed"
+                return {"n": len(ds), "mean": math.nan, "half": math.nan, "order": None}
+            ds.append(ra["mean_waiting"] - rb["mean_waiting"])
+        d = np.array(ds, float)
+        if len(d) < 2:
+            return {"n": len(d), "mean": float(d.mean()) if len(d) else math.nan, "half": math.nan, "order": None}
+        half = float(student_t.ppf(0.5 + PAIR_CONFIDENCE / 2, len(d) - 1) * d.std(ddof=1) / math.sqrt(len(d)))
+        m = float(d.mean())
+        order = "<" if m + half < 0 else ">" if m - half > 0 else "tie"
+        return {"n": len(d), "mean": m, "half": half, "order": order}
 
     ms = list(args.methods)
-    return {float(sc): [(a, b, order(a, b, float(sc), "light"), order(a, b, float(sc), "sumo"))
+    return {float(sc): [{"a": a, "b": b, **{bk: diff(a, b, float(sc), bk) for bk in BACKENDS}}
                         for i, a in enumerate(ms) for b in ms[i + 1:]] for sc in args.scales}
+
+
+def pair_summary(pairs: Sequence[dict]) -> dict:
+    """Split one scale's :func:`controller_pairs` into ``agree`` and ``disagree`` (ordered
+    in both backends), ``one_sided`` (ordered in one backend, tied in the other) and
+    ``tied`` (tied in both); pairs without an order in a backend are left out."""
+    out: dict[str, list] = {"agree": [], "disagree": [], "one_sided": [], "tied": []}
+    for p in pairs:
+        ol, os_ = p["light"]["order"], p["sumo"]["order"]
+        if ol is None or os_ is None:
+            continue
+        if ol == "tie" and os_ == "tie":
+            out["tied"].append(p)
+        elif "tie" in (ol, os_):
+            out["one_sided"].append(p)
+        else:
+            out["agree" if ol == os_ else "disagree"].append(p)
+    return out
 
 
 def _factor(r: float) -> float:
@@ -675,19 +711,7 @@ def write_report(args: ValidateArgs, rows: Sequence[dict]) -> dict:
             L.append(f"- Ranking by waiting at x{sc:g} (best first): light {' < '.join(map(_label_m, ol))}; "
                      f"SUMO {' < '.join(map(_label_m, os_))}")
     if complete:
-        L += ["", "Pairs whose order changes between seeds *within* a backend are near-ties the ranking target "
-              "cannot resolve; per scale, the pairs that keep their order in every seed of both backends, and "
-              "whether the backends agree on them:", ""]
-        for sc, pairs in seed_stable_pairs(rows, args).items():
-            stable = [p for p in pairs if p[2] in ("<", ">") and p[3] in ("<", ">")]
-            agree = [p for p in stable if p[2] == p[3]]
-            disagree = [f"{_label_m(a)}/{_label_m(b)}" for a, b, ol, os_ in stable if ol != os_]
-            mixed = [f"{_label_m(a)}/{_label_m(b)} "
-                     f"({' and '.join(n for n, o in (('light', ol), ('SUMO', os_)) if o == 'mixed')})"
-                     for a, b, ol, os_ in pairs if "mixed" in (ol, os_)]
-            L.append(f"- x{sc:g}: {len(agree)} of {len(stable)} seed-stable pairs agree"
-                     + (f"; disagree: {', '.join(disagree)}" if disagree else "")
-                     + (f"; order changes between seeds: {', '.join(mixed)}" if mixed else ""))
+        L += _pairs_section(controller_pairs(rows, args), len(args.seeds))
 
     L += ["", "## Per (controller, scale)" + ("" if complete else " (partial data)"), "",
           "Means over seeds. W = mean waiting per passage in the window (s, ± std over seeds), TTS = total time "
@@ -737,6 +761,34 @@ def write_report(args: ValidateArgs, rows: Sequence[dict]) -> dict:
     plots = [plot_waiting(agg, args, out / "waiting.png", note), plot_scatter(ag, agg, args, out / "per_intersection.png", note)]
     return {"complete": complete, "missing": [(_label(p), reason) for p, reason in missing], "report": str(report_path),
             "plots": [str(p) for p in plots], "agreement": ag, "aggregate": agg, "text": "\n".join(L)}
+
+
+def _pairs_section(pairs_by_scale: dict, n_seeds: int) -> list[str]:
+    """The report's controller-pairs table and its per-scale summary."""
+    conf = f"{PAIR_CONFIDENCE:.0%}"
+    L = ["", "## Controller pairs", "",
+         f"Waiting difference a - b (s), paired by seed: mean ± half-width of the {conf} t-interval over the "
+         f"{n_seeds} seeds. A backend orders the pair only where that interval excludes 0; otherwise the pair is "
+         "a tie there, which the ranking target cannot resolve with these seeds.", "",
+         "| scale | a / b | light a - b | SUMO a - b | light | SUMO | backends |", "|---|---|---|---|---|---|---|"]
+    verdict = {"agree": "agree", "disagree": "**disagree**", "one_sided": "ordered in one only", "tied": "tied in both"}
+    for sc, pairs in pairs_by_scale.items():
+        groups = pair_summary(pairs)
+        kind = {id(p): k for k, ps in groups.items() for p in ps}
+        for p in pairs:
+            cells = [f"{_f(p[b]['mean'], '{:+.2f}')} ± {_f(p[b]['half'])}" for b in BACKENDS]
+            L.append(f"| x{sc:g} | {_label_m(p['a'])} / {_label_m(p['b'])} | {cells[0]} | {cells[1]} "
+                     f"| {p['light']['order'] or '-'} | {p['sumo']['order'] or '-'} | {verdict.get(kind.get(id(p)), '-')} |")
+    L.append("")
+    for sc, pairs in pairs_by_scale.items():
+        g = pair_summary(pairs)
+        names = lambda ps: ", ".join(f"{_label_m(p['a'])}/{_label_m(p['b'])}" for p in ps)  # noqa: E731
+        ordered = len(g["agree"]) + len(g["disagree"])
+        L.append(f"- x{sc:g}: {len(g['agree'])} of {ordered} pairs ordered in both backends agree"
+                 + (f"; disagree: {names(g['disagree'])}" if g["disagree"] else "")
+                 + (f"; ordered in one backend only: {names(g['one_sided'])}" if g["one_sided"] else "")
+                 + (f"; tied in both: {names(g['tied'])}" if g["tied"] else ""))
+    return L
 
 
 def _per_intersection_rows(agg, pts):
