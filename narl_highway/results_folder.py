@@ -22,7 +22,8 @@ from .fileio import atomic_write_text
 #: 4: SUMO backend: a Stop sent twice no longer leaves a second hold behind the Go.
 #: 5: an RV held inside a small uncontrolled junction of its zone is still asked.
 #: 6: lane choice follows every connection (lanes that fork) and looks 300 m ahead.
-ENGINE_REVISION = 6
+#: 7: two foe links with a major green at once do not hold each other (SUMO's G).
+ENGINE_REVISION = 7
 
 
 def checkpoint_digests(checkpoints: Mapping[str, str]) -> dict[str, str]:

@@ -396,7 +396,10 @@ def render_readme(meta: dict) -> str:
         add(f"  - tl `{p['tl']}` (junction `{p['junction']}`), phase {p['phase']} ({p['duration_s']:g} s, "
             f"`{p['state']}`), links {p['links'][0]} and {p['links'][1]}: `{p['movements'][0]}` and "
             f"`{p['movements'][1]}`; the response matrix says link {p['links'][1] if p['yield_per_response'][1] else p['links'][0]} "
-            "should yield, but a vehicle with a `G` does not yield, so both streams may enter together.")
+            "should yield, but a vehicle with a `G` does not yield, so both streams enter together: SUMO lets them "
+            "in, and so does the light engine (engine revision 7); their crossings count as conflicts "
+            "(HV-Signalized, seed 0, demand x1: all 14 of SUMO's hard collisions and 38 of the light engine's 41 "
+            "are at this junction; top-level README, \"Light engine vs SUMO\").")
     add(f"- Links green together (`G` or `g`) that are foes while neither yields per the response matrix: "
         f"{len(kd['green_foe_pairs_without_yield'])} in the whole net. At `J0` every foe pair that is green "
         "together is a `G`/`g` pair in which the `g` stream yields.")

@@ -61,3 +61,34 @@ def set_program(net: Path, states: list[tuple[float, str]]) -> None:
     text = re.sub(r"(<tlLogic[^>]*>\n)(.*?)(\s*</tlLogic>)", lambda m: m.group(1) + phases.rstrip("\n") + m.group(3),
                   text, flags=re.S)
     net.write_text(text)
+
+
+def all_green_cross(tmp: Path, pairs: int = 5, headway: float = 8.0):
+    """The signalized cross with a plan that gives every link a major green (``G``) at
+    once, so the foe streams west->east and south->north both have ``G``: ``pairs``
+    vehicles on each, departing together every ``headway`` s (same arm lengths, so each
+    pair meets at the crossing). Returns (scenario, departures); vehicle ``2 k`` goes
+    west->east, ``2 k + 1`` south->north."""
+    from narl_highway.demand import Departures
+
+    net = cross(tmp, tls=True)
+    set_program(net, [(600, "G" * 12)])
+    demand = single_route_demand([["A1B1", "B1C1"], ["B0B1", "B1B2"]])
+    sc = Scenario.from_net(net, demand, controlled=["B1"], name="all-green cross")
+    times = np.repeat(np.arange(pairs) * headway, 2)
+    dep = Departures(times, np.tile(np.array([0, 1], np.int32), pairs), np.zeros(2 * pairs, bool),
+                     demand.routes, demand.route_ids, 120.0)
+    return sc, dep
+
+
+def junction_entry_times(eng) -> np.ndarray:
+    """Run ``eng`` to the end; the time each vehicle was first seen on an internal lane
+    (NaN if never)."""
+    entered = np.full(len(eng.depart_time), np.nan)
+    while not eng.done:
+        eng.step()
+        act = eng.active
+        inside = act[eng.graph.lane_internal[eng.lane[act]]]
+        new = inside[np.isnan(entered[inside])]
+        entered[new] = eng.time
+    return entered

@@ -158,3 +158,20 @@ def test_an_rv_held_inside_a_small_junction_of_its_zone_still_awaits_a_decision(
         asked = eng.decision_requests()["vehicle"]
         eng.step(asked, np.ones(len(asked), np.int8))
     assert eng.xing[0] == xing_before + 1, "Go did not take the RV into intersection 8"
+
+
+def test_two_foe_streams_with_a_major_green_both_enter(tmp_path):
+    # A plan that gives two foe links G at once (Colorado's intersection 16, phase 2, has
+    # one such pair; scenarios/colorado_springs/README.md) lets both streams in: a G does
+    # not wait for anything in SUMO, so neither stream waits for the other and their
+    # crossings are conflicts (the parity with SUMO is in test_sumo_backend.py)
+    import nets
+
+    sc, dep = nets.all_green_cross(tmp_path)
+    eng = make_engine(sc, dep, duration=120.0, junction_mode="signal", measure_start=0.0)
+    entered = nets.junction_entry_times(eng)
+    s = eng.metrics.summary()
+    assert np.isfinite(entered).all() and s["arrived"] == len(dep)
+    np.testing.assert_array_equal(entered[0::2], entered[1::2])  # each pair enters together
+    assert s["mean_waiting"] == 0.0
+    assert s["conflicts"] >= len(dep) // 2  # at least one per pair, counted by the shared definition

@@ -137,6 +137,23 @@ def test_signalized_intersection_passages_and_waiting_agree(tmp_path):
     assert b["collisions"] == 0 and b["sumo_collisions"] == 0
 
 
+def test_two_foe_streams_with_a_major_green_enter_together_in_both_backends(tmp_path):
+    # a plan with two foe links on G at once: SUMO lets both streams in (a G does not
+    # wait), and so does the engine; entries agree within SUMO's one-step lag
+    sc, dep = nets.all_green_cross(tmp_path)
+    kw = dict(duration=120.0, junction_mode="signal", measure_start=0.0)
+    light = make_engine(sc, dep, **kw)
+    entered_light = nets.junction_entry_times(light)
+    with make_sumo_engine(sc, dep, seed=0, **kw) as sumo:
+        entered_sumo = nets.junction_entry_times(sumo)
+    assert np.isfinite(entered_light).all() and np.isfinite(entered_sumo).all()
+    assert np.abs(entered_sumo - entered_light).max() <= 2.0
+    assert np.abs(entered_sumo[0::2] - entered_sumo[1::2]).max() <= 1.0  # each pair enters together in SUMO
+    a, b = light.metrics.summary(), sumo.metrics.summary()
+    assert a["mean_waiting"] == 0.0 and b["mean_waiting"] == 0.0
+    assert a["conflicts"] > 0 and b["conflicts"] > 0
+
+
 # -------------------------------------------------------------------------- rv mode
 @pytest.mark.parametrize("controller", [FirstComeFirstServed, AlwaysGo])
 def test_rv_controllers_run_end_to_end(cross, controller):

@@ -411,7 +411,9 @@ def junction_blocked(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exi
 
     Rules (DESIGN.md section 3): a red signal, or yellow when it can still stop, halts it
     at the line; a major green lets it go unless a foe inside the junction is a threat
-    short of the crossing point; otherwise (minor green, no signal) it also yields to a
+    short of the crossing point (not a foe that has a major green too: SUMO's ``G`` does
+    not wait for anything, so a plan that gives two foe streams ``G`` at once lets both
+    in, as SUMO does); otherwise (minor green, no signal) it also yields to a
     priority foe that arrives at its line (foes held by a red are not counted) less than
     ``gap_acceptance`` s after this vehicle, accelerating from its speed, has left the link
     part it decides for (``clear_link``, SUMO's rule: the whole link, or up to the wait
@@ -491,7 +493,11 @@ def junction_blocked(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exi
             if cs < cross_lo[i] or cs >= hi:
                 continue
             f = foe_link[r]
-            if not occ:
+            # two foe links with a major green at once (a defect of the plan: Colorado's
+            # intersection 16, phase 2) do not hold each other: a G has priority, as in
+            # SUMO, so both streams enter together and their crossings count as conflicts
+            both_major = s == SIG_GREEN_MAJOR and link_sig[f] == SIG_GREEN_MAJOR
+            if not occ and not both_major:
                 for m in range(mem_ptr[f], mem_ptr[f + 1]):
                     o = members[m]
                     if _threat(o, foe_cross_other[r], lane, pos, speed, length, lane_link_offset, lane_link,
@@ -593,7 +599,8 @@ def junction_blocked(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exi
         if not override[i]:
             for r in range(foe_ptr[lk], foe_ptr[lk + 1]):
                 cs = foe_cross_self[r]
-                if cs >= cross_lo[i] and cs < hi_eff[i] and granted[foe_link[r]]:
+                if cs >= cross_lo[i] and cs < hi_eff[i] and granted[foe_link[r]] and not (
+                        link_sig[lk] == SIG_GREEN_MAJOR and link_sig[foe_link[r]] == SIG_GREEN_MAJOR):  # G/G: above
                     lose = True
                     break
         if lose and not hopeless[i]:
