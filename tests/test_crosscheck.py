@@ -261,3 +261,31 @@ def test_controller_pairs_separate_near_ties_from_disagreement():
     p = {(q["a"], q["b"]): q for q in cc.controller_pairs(rows, args)[1.0]}[("fcfs", "always_go")]
     assert p["sumo"]["order"] is None and p["light"]["order"] == "<"
     assert all(q is not p for ps in cc.pair_summary([p]).values() for q in ps)
+
+
+def test_seed_set_reproducibility_measures_the_noise_floor_of_the_targets():
+    seeds = tuple(range(6))
+    args = cc.resolve_args(quick=True, seeds=seeds, scales=(0.5, 1.0), controllers=("hv_signalized", "fcfs"))
+    # x0.5: FCFS 5 s faster in every seed of both backends; x1: a tie that flips with the seed in SUMO
+    noise = {0: (0.4, -0.4, 0.3, -0.3, 0.2, -0.2), 1: (-0.4, 0.4, -0.3, 0.3, -0.2, 0.2)}
+    rows = []
+    for b in ("light", "sumo"):
+        for c, base in (("hv_signalized", 20.0), ("fcfs", 15.0)):
+            for s in seeds:
+                for sc in (0.5, 1.0):
+                    w = base if sc == 0.5 else 18.0 + (noise[c == "fcfs"][s] if b == "sumo" else (c == "fcfs") * -1.0)
+                    row = dict(zip(cc.KEY_COLUMNS, args.key(c, sc, s, b)))
+                    row.update(status="ok", mean_waiting=float(w))
+                    rows.append(row)
+    rep = cc.seed_set_reproducibility(rows, args)
+    assert rep["size"] == 3 and rep["sumo"]["n"] == rep["light"]["n"] == 10  # C(6,3) = 20 sets, 10 disjoint pairs
+    assert rep["light"]["same_ranking"] == {0.5: 1.0, 1.0: 1.0}
+    assert rep["sumo"]["same_ranking"][0.5] == 1.0
+    # SUMO at x1: HV-Signalized - FCFS is 0.8, -0.8, 0.6, -0.6, 0.4, -0.4 by seed; a set of three
+    # seeds orders the pair by the sign of its sum, and a disjoint set has the opposite sum
+    assert rep["sumo"]["same_ranking"][1.0] == 0.0 and rep["sumo"]["same_ranking_all"] == 0.0
+    assert rep["light_vs_sumo"]["n"] == 20 and rep["light_vs_sumo"]["same_ranking"][1.0] == 0.5
+    # too few seeds, or a missing run: no estimate rather than one from fewer seeds
+    assert cc.seed_set_reproducibility(rows, cc.resolve_args(quick=True, seeds=seeds[:5], scales=(0.5, 1.0),
+                                                             controllers=("hv_signalized", "fcfs"))) is None
+    assert cc.seed_set_reproducibility(rows[1:], args) is None

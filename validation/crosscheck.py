@@ -50,7 +50,8 @@ from narl_highway.plots import pyplot, save_png
 from narl_highway.results_folder import check_settings, checkpoint_digests
 
 __all__ = ["ValidateArgs", "QUICK", "RULE_CONTROLLERS", "HV_ONLY", "resolve_args", "preflight", "run_point",
-           "run_validation", "aggregate", "agreement", "controller_pairs", "pair_summary", "spearman", "kendall",
+           "run_validation", "aggregate", "agreement", "controller_pairs", "pair_summary", "seed_set_reproducibility",
+           "spearman", "kendall",
            "pearson", "write_report",
            "read_rows", "write_rows", "LABELS"]
 
@@ -613,6 +614,68 @@ def pair_summary(pairs: Sequence[dict]) -> dict:
     return out
 
 
+#: Seeds per set in :func:`seed_set_reproducibility`: the full run's count.
+SEED_SET_SIZE = 3
+
+
+def seed_set_reproducibility(rows: Sequence[dict], args: ValidateArgs, size: int = SEED_SET_SIZE,
+                             max_pairs: int = 5000) -> dict | None:
+    """The noise floor of the ranking and Spearman targets: how often the comparison that
+    they make on means over ``size`` seeds comes out the same from two *disjoint* sets of
+    ``size`` seeds of one backend (``"sumo"``, ``"light"``), and between the backends on
+    the same set (``"light_vs_sumo"``). Each entry: ``same_ranking`` (fraction of pairs of
+    sets per scale), ``same_ranking_all`` (at every scale), ``spearman_median``,
+    ``spearman_target`` (fraction >= :data:`SPEARMAN_TARGET`) and ``n`` (comparisons: all
+    pairs of disjoint sets, or ``max_pairs`` drawn by a generator seeded with 0; for
+    ``"light_vs_sumo"`` every set that occurs in them). None unless there
+    are at least ``2 size`` seeds and every point has all of them."""
+    from itertools import combinations
+
+    seeds = list(args.seeds)
+    if size < 1 or len(seeds) < 2 * size:
+        return None
+    by_key = {_row_key(r): r for r in rows if r["status"] == "ok"}
+    pts = [(m, float(sc)) for m in args.methods for sc in args.scales]
+    w = np.full((len(BACKENDS), len(pts), len(seeds)), np.nan)
+    for bi, b in enumerate(BACKENDS):
+        for pi, (m, sc) in enumerate(pts):
+            for si, s in enumerate(seeds):
+                r = by_key.get(args.key(m, sc, s, b))
+                if r is not None:
+                    w[bi, pi, si] = r["mean_waiting"]
+    if not np.isfinite(w).all():
+        return None
+    n_sets = math.comb(len(seeds), size)
+    n_pairs = n_sets * math.comb(len(seeds) - size, size) // 2
+    if n_pairs <= max_pairs:
+        sets = list(combinations(range(len(seeds)), size))
+        pairs = [(a, b) for i, a in enumerate(sets) for b in sets[i + 1:] if not set(a) & set(b)]
+    else:
+        rng = np.random.default_rng(0)
+        pairs = [(tuple(sorted(p[:size])), tuple(sorted(p[size:2 * size])))
+                 for p in (rng.permutation(len(seeds)) for _ in range(max_pairs))]
+    scale_of = np.array([sc for _, sc in pts])
+
+    def ranks(v: np.ndarray) -> dict:
+        return {float(sc): tuple(np.argsort(v[scale_of == float(sc)], kind="stable")) for sc in args.scales}
+
+    def summary(comparisons: list[tuple[np.ndarray, np.ndarray]]) -> dict:
+        same = [{sc: ra[sc] == rb[sc] for sc in ra} for ra, rb in ((ranks(a), ranks(b)) for a, b in comparisons)]
+        rho = np.array([spearman(a, b) for a, b in comparisons])
+        return {"same_ranking": {float(sc): float(np.mean([x[float(sc)] for x in same])) for sc in args.scales},
+                "same_ranking_all": float(np.mean([all(x.values()) for x in same])),
+                "spearman_median": float(np.nanmedian(rho)),
+                "spearman_target": float(np.mean(rho >= SPEARMAN_TARGET)), "n": len(comparisons)}
+
+    def mean(bi: int, subset) -> np.ndarray:
+        return w[bi][:, list(subset)].mean(axis=1)
+
+    return {"size": size, "seeds": len(seeds),
+            "sumo": summary([(mean(1, a), mean(1, b)) for a, b in pairs]),
+            "light": summary([(mean(0, a), mean(0, b)) for a, b in pairs]),
+            "light_vs_sumo": summary([(mean(0, a), mean(1, a)) for a in sorted({p for ab in pairs for p in ab})])}
+
+
 def _factor(r: float) -> float:
     return max(r, 1.0 / r) if (math.isfinite(r) and r > 0) else math.inf
 
@@ -712,6 +775,7 @@ def write_report(args: ValidateArgs, rows: Sequence[dict]) -> dict:
                      f"SUMO {' < '.join(map(_label_m, os_))}")
     if complete:
         L += _pairs_section(controller_pairs(rows, args), len(args.seeds))
+        L += _reproducibility_section(seed_set_reproducibility(rows, args), args.scales)
 
     L += ["", "## Per (controller, scale)" + ("" if complete else " (partial data)"), "",
           "Means over seeds. W = mean waiting per passage in the window (s, ± std over seeds), TTS = total time "
@@ -788,6 +852,26 @@ def _pairs_section(pairs_by_scale: dict, n_seeds: int) -> list[str]:
                  + (f"; disagree: {names(g['disagree'])}" if g["disagree"] else "")
                  + (f"; ordered in one backend only: {names(g['one_sided'])}" if g["one_sided"] else "")
                  + (f"; tied in both: {names(g['tied'])}" if g["tied"] else ""))
+    return L
+
+
+def _reproducibility_section(rep: dict | None, scales) -> list[str]:
+    """The report's seed-set reproducibility table (nothing without enough seeds)."""
+    if rep is None:
+        return []
+    k = rep["size"]
+    L = ["", f"## Seed-set reproducibility (sets of {k} of the {rep['seeds']} seeds)", "",
+         f"How often the targets' comparison of means over {k} seeds comes out the same from two disjoint sets of "
+         f"{k} seeds of one backend, and between the backends on the same set: the noise floor of the ranking and "
+         "Spearman targets for a run with that many seeds.", "",
+         "| comparison | comparisons | " + " | ".join(f"same ranking x{sc:g}" for sc in scales)
+         + f" | same ranking at every scale | Spearman median | Spearman >= {SPEARMAN_TARGET:g} |",
+         "|---|---|" + "---|" * len(scales) + "---|---|---|"]
+    for key, label in (("sumo", "SUMO, set vs disjoint set"), ("light", "light, set vs disjoint set"),
+                       ("light_vs_sumo", "light vs SUMO, same set")):
+        d = rep[key]
+        L.append(f"| {label} | {d['n']} | " + " | ".join(f"{d['same_ranking'][float(sc)]:.0%}" for sc in scales)
+                 + f" | {d['same_ranking_all']:.1%} | {_f(d['spearman_median'], '{:.3f}')} | {d['spearman_target']:.0%} |")
     return L
 
 
