@@ -63,19 +63,21 @@ def set_program(net: Path, states: list[tuple[float, str]]) -> None:
     net.write_text(text)
 
 
-def all_green_cross(tmp: Path, pairs: int = 5, headway: float = 8.0):
+def all_green_cross(tmp: Path, pairs: int = 5, headway: float = 8.0, lag: float = 0.0, speed: float = 13.89):
     """The signalized cross with a plan that gives every link a major green (``G``) at
     once, so the foe streams west->east and south->north both have ``G``: ``pairs``
-    vehicles on each, departing together every ``headway`` s (same arm lengths, so each
-    pair meets at the crossing). Returns (scenario, departures); vehicle ``2 k`` goes
-    west->east, ``2 k + 1`` south->north."""
+    vehicles on each, every ``headway`` s, the south->north one ``lag`` s after its
+    west->east one (same arm lengths: with ``lag`` 0 each pair meets at the crossing;
+    with 1 s at a ``speed`` of 5 m/s the south->north vehicle reaches its line while its
+    foe is inside, short of the crossing). Returns (scenario, departures); vehicle ``2 k`` goes west->east,
+    ``2 k + 1`` south->north."""
     from narl_highway.demand import Departures
 
-    net = cross(tmp, tls=True)
+    net = cross(tmp, tls=True, speed=speed)
     set_program(net, [(600, "G" * 12)])
     demand = single_route_demand([["A1B1", "B1C1"], ["B0B1", "B1B2"]])
     sc = Scenario.from_net(net, demand, controlled=["B1"], name="all-green cross")
-    times = np.repeat(np.arange(pairs) * headway, 2)
+    times = np.repeat(np.arange(pairs) * headway, 2) + np.tile([0.0, lag], pairs)
     dep = Departures(times, np.tile(np.array([0, 1], np.int32), pairs), np.zeros(2 * pairs, bool),
                      demand.routes, demand.route_ids, 120.0)
     return sc, dep

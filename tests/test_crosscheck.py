@@ -289,3 +289,12 @@ def test_seed_set_reproducibility_measures_the_noise_floor_of_the_targets():
     assert cc.seed_set_reproducibility(rows, cc.resolve_args(quick=True, seeds=seeds[:5], scales=(0.5, 1.0),
                                                              controllers=("hv_signalized", "fcfs"))) is None
     assert cc.seed_set_reproducibility(rows[1:], args) is None
+
+
+def test_disjoint_set_pairs_enumerate_or_draw_the_same_every_call():
+    every = cc.disjoint_set_pairs(6, 3, max_pairs=100)
+    assert len(every) == 10 == len(set(every))  # C(6,3) / 2: each set with its complement, once
+    drawn = cc.disjoint_set_pairs(10, 3, max_pairs=7)  # 2,100 pairs exist: 7 drawn
+    assert drawn == cc.disjoint_set_pairs(10, 3, max_pairs=7) and len(drawn) == 7
+    for a, b in every + drawn:
+        assert len(a) == len(b) == 3 and not set(a) & set(b) and list(a) == sorted(a)

@@ -167,11 +167,16 @@ def test_two_foe_streams_with_a_major_green_both_enter(tmp_path):
     # crossings are conflicts (the parity with SUMO is in test_sumo_backend.py)
     import nets
 
-    sc, dep = nets.all_green_cross(tmp_path)
-    eng = make_engine(sc, dep, duration=120.0, junction_mode="signal", measure_start=0.0)
-    entered = nets.junction_entry_times(eng)
-    s = eng.metrics.summary()
-    assert np.isfinite(entered).all() and s["arrived"] == len(dep)
-    np.testing.assert_array_equal(entered[0::2], entered[1::2])  # each pair enters together
-    assert s["mean_waiting"] == 0.0
-    assert s["conflicts"] >= len(dep) // 2  # at least one per pair, counted by the shared definition
+    # arriving in the same step (the arbitration), or at 5 m/s 1 s after the foe entered,
+    # while it is inside short of the crossing (the foe-inside check)
+    for lag, speed in ((0.0, 13.89), (1.0, 5.0)):
+        folder = tmp_path / f"lag{lag:g}"
+        folder.mkdir()
+        sc, dep = nets.all_green_cross(folder, lag=lag, speed=speed)
+        eng = make_engine(sc, dep, duration=120.0, junction_mode="signal", measure_start=0.0)
+        entered = nets.junction_entry_times(eng)
+        s = eng.metrics.summary()
+        assert np.isfinite(entered).all() and s["arrived"] == len(dep)
+        np.testing.assert_array_equal(entered[1::2], entered[0::2] + lag)  # neither stream waits for the other
+        assert s["mean_waiting"] == 0.0
+        assert s["conflicts"] >= len(dep) // 2  # at least one per pair, counted by the shared definition

@@ -49,11 +49,10 @@ from narl_highway.fileio import atomic_write_csv, atomic_write_text, read_csv
 from narl_highway.plots import pyplot, save_png
 from narl_highway.results_folder import check_settings, checkpoint_digests
 
-__all__ = ["ValidateArgs", "QUICK", "RULE_CONTROLLERS", "HV_ONLY", "resolve_args", "preflight", "run_point",
-           "run_validation", "aggregate", "agreement", "controller_pairs", "pair_summary", "seed_set_reproducibility",
-           "spearman", "kendall",
-           "pearson", "write_report",
-           "read_rows", "write_rows", "LABELS"]
+__all__ = ["ValidateArgs", "QUICK", "RULE_CONTROLLERS", "HV_ONLY", "LABELS", "resolve_args", "preflight",
+           "run_point", "run_validation", "aggregate", "agreement", "controller_pairs", "pair_summary",
+           "disjoint_set_pairs", "seed_set_reproducibility", "spearman", "kendall", "pearson", "write_report",
+           "read_rows", "write_rows"]
 
 #: controller -> (junction mode, uses the RV rate, rule controller name or None)
 RULE_CONTROLLERS = {
@@ -581,7 +580,7 @@ def controller_pairs(rows: Sequence[dict], args: ValidateArgs) -> dict:
         for s in args.seeds:
             ra, rb = by_key.get(args.key(a, sc, s, backend)), by_key.get(args.key(b, sc, s, backend))
             if ra is None or rb is None or not (math.isfinite(ra["mean_waiting"]) and math.isfinite(rb["mean_waiting"])):
-                return {"n": len(ds), "mean": math.nan, "half": math.nan, "order": None}
+                return {"n": 0, "mean": math.nan, "half": math.nan, "order": None}  # a missing run voids it
             ds.append(ra["mean_waiting"] - rb["mean_waiting"])
         d = np.array(ds, float)
         if len(d) < 2:
@@ -618,6 +617,21 @@ def pair_summary(pairs: Sequence[dict]) -> dict:
 SEED_SET_SIZE = 3
 
 
+def disjoint_set_pairs(n: int, size: int, max_pairs: int) -> list[tuple[tuple[int, ...], tuple[int, ...]]]:
+    """Pairs of disjoint ``size``-subsets of ``range(n)`` (each a sorted tuple): all of
+    them, each unordered pair once, if there are at most ``max_pairs``; otherwise
+    ``max_pairs`` drawn with replacement by a generator seeded with 0 (the same every call)."""
+    from itertools import combinations
+
+    n_pairs = math.comb(n, size) * math.comb(n - size, size) // 2
+    if n_pairs <= max_pairs:
+        sets = list(combinations(range(n), size))
+        return [(a, b) for i, a in enumerate(sets) for b in sets[i + 1:] if not set(a) & set(b)]
+    rng = np.random.default_rng(0)
+    return [(tuple(sorted(p[:size].tolist())), tuple(sorted(p[size:2 * size].tolist())))
+            for p in (rng.permutation(n) for _ in range(max_pairs))]
+
+
 def seed_set_reproducibility(rows: Sequence[dict], args: ValidateArgs, size: int = SEED_SET_SIZE,
                              max_pairs: int = 5000) -> dict | None:
     """The noise floor of the ranking and Spearman targets: how often the comparison that
@@ -625,12 +639,10 @@ def seed_set_reproducibility(rows: Sequence[dict], args: ValidateArgs, size: int
     ``size`` seeds of one backend (``"sumo"``, ``"light"``), and between the backends on
     the same set (``"light_vs_sumo"``). Each entry: ``same_ranking`` (fraction of pairs of
     sets per scale), ``same_ranking_all`` (at every scale), ``spearman_median``,
-    ``spearman_target`` (fraction >= :data:`SPEARMAN_TARGET`) and ``n`` (comparisons: all
-    pairs of disjoint sets, or ``max_pairs`` drawn by a generator seeded with 0; for
-    ``"light_vs_sumo"`` every set that occurs in them). None unless there
+    ``spearman_target`` (fraction >= :data:`SPEARMAN_TARGET`) and ``n`` (comparisons: the
+    pairs of :func:`disjoint_set_pairs`; for ``"light_vs_sumo"`` every set that occurs in
+    them). None unless there
     are at least ``2 size`` seeds and every point has all of them."""
-    from itertools import combinations
-
     seeds = list(args.seeds)
     if size < 1 or len(seeds) < 2 * size:
         return None
@@ -645,15 +657,7 @@ def seed_set_reproducibility(rows: Sequence[dict], args: ValidateArgs, size: int
                     w[bi, pi, si] = r["mean_waiting"]
     if not np.isfinite(w).all():
         return None
-    n_sets = math.comb(len(seeds), size)
-    n_pairs = n_sets * math.comb(len(seeds) - size, size) // 2
-    if n_pairs <= max_pairs:
-        sets = list(combinations(range(len(seeds)), size))
-        pairs = [(a, b) for i, a in enumerate(sets) for b in sets[i + 1:] if not set(a) & set(b)]
-    else:
-        rng = np.random.default_rng(0)
-        pairs = [(tuple(sorted(p[:size])), tuple(sorted(p[size:2 * size])))
-                 for p in (rng.permutation(len(seeds)) for _ in range(max_pairs))]
+    pairs = disjoint_set_pairs(len(seeds), size, max_pairs)
     scale_of = np.array([sc for _, sc in pts])
 
     def ranks(v: np.ndarray) -> dict:
@@ -836,23 +840,22 @@ def _pairs_section(pairs_by_scale: dict, n_seeds: int) -> list[str]:
          "a tie there, which the ranking target cannot resolve with these seeds.", "",
          "| scale | a / b | light a - b | SUMO a - b | light | SUMO | backends |", "|---|---|---|---|---|---|---|"]
     verdict = {"agree": "agree", "disagree": "**disagree**", "one_sided": "ordered in one only", "tied": "tied in both"}
+    summary = []
     for sc, pairs in pairs_by_scale.items():
         groups = pair_summary(pairs)
-        kind = {id(p): k for k, ps in groups.items() for p in ps}
+        kind = {(p["a"], p["b"]): k for k, ps in groups.items() for p in ps}
         for p in pairs:
             cells = [f"{_f(p[b]['mean'], '{:+.2f}')} ± {_f(p[b]['half'])}" for b in BACKENDS]
             L.append(f"| x{sc:g} | {_label_m(p['a'])} / {_label_m(p['b'])} | {cells[0]} | {cells[1]} "
-                     f"| {p['light']['order'] or '-'} | {p['sumo']['order'] or '-'} | {verdict.get(kind.get(id(p)), '-')} |")
-    L.append("")
-    for sc, pairs in pairs_by_scale.items():
-        g = pair_summary(pairs)
-        names = lambda ps: ", ".join(f"{_label_m(p['a'])}/{_label_m(p['b'])}" for p in ps)  # noqa: E731
-        ordered = len(g["agree"]) + len(g["disagree"])
-        L.append(f"- x{sc:g}: {len(g['agree'])} of {ordered} pairs ordered in both backends agree"
-                 + (f"; disagree: {names(g['disagree'])}" if g["disagree"] else "")
-                 + (f"; ordered in one backend only: {names(g['one_sided'])}" if g["one_sided"] else "")
-                 + (f"; tied in both: {names(g['tied'])}" if g["tied"] else ""))
-    return L
+                     f"| {p['light']['order'] or '-'} | {p['sumo']['order'] or '-'} "
+                     f"| {verdict.get(kind.get((p['a'], p['b'])), '-')} |")
+        names = {k: ", ".join(f"{_label_m(p['a'])}/{_label_m(p['b'])}" for p in ps) for k, ps in groups.items()}
+        summary.append(f"- x{sc:g}: {len(groups['agree'])} of {len(groups['agree']) + len(groups['disagree'])} pairs "
+                       "ordered in both backends agree"
+                       + (f"; disagree: {names['disagree']}" if groups["disagree"] else "")
+                       + (f"; ordered in one backend only: {names['one_sided']}" if groups["one_sided"] else "")
+                       + (f"; tied in both: {names['tied']}" if groups["tied"] else ""))
+    return L + [""] + summary
 
 
 def _reproducibility_section(rep: dict | None, scales) -> list[str]:

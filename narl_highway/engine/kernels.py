@@ -366,6 +366,13 @@ def _threat(o, cross, lane, pos, speed, length, lane_link_offset, lane_link, lin
 
 
 @njit(cache=True)
+def _both_major(link_sig, a, b):
+    """Do links ``a`` and ``b`` both have a major green now? Such foes do not hold each
+    other (see :func:`junction_blocked`)."""
+    return link_sig[a] == SIG_GREEN_MAJOR and link_sig[b] == SIG_GREEN_MAJOR
+
+
+@njit(cache=True)
 def tl_phases(time, tl_offset, tl_phase_ptr, phase_duration):
     """Current phase (row of phase_signal) of every traffic-light program."""
     n = tl_offset.shape[0]
@@ -496,8 +503,7 @@ def junction_blocked(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exi
             # two foe links with a major green at once (a defect of the plan: Colorado's
             # intersection 16, phase 2) do not hold each other: a G has priority, as in
             # SUMO, so both streams enter together and their crossings count as conflicts
-            both_major = s == SIG_GREEN_MAJOR and link_sig[f] == SIG_GREEN_MAJOR
-            if not occ and not both_major:
+            if not occ and not _both_major(link_sig, lk, f):
                 for m in range(mem_ptr[f], mem_ptr[f + 1]):
                     o = members[m]
                     if _threat(o, foe_cross_other[r], lane, pos, speed, length, lane_link_offset, lane_link,
@@ -599,8 +605,8 @@ def junction_blocked(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exi
         if not override[i]:
             for r in range(foe_ptr[lk], foe_ptr[lk + 1]):
                 cs = foe_cross_self[r]
-                if cs >= cross_lo[i] and cs < hi_eff[i] and granted[foe_link[r]] and not (
-                        link_sig[lk] == SIG_GREEN_MAJOR and link_sig[foe_link[r]] == SIG_GREEN_MAJOR):  # G/G: above
+                if cs >= cross_lo[i] and cs < hi_eff[i] and granted[foe_link[r]] and not _both_major(
+                        link_sig, lk, foe_link[r]):
                     lose = True
                     break
         if lose and not hopeless[i]:
