@@ -473,11 +473,22 @@ def _vec(text: str) -> np.ndarray:
     return np.array(text.split(), float) if text else np.zeros(0)
 
 
+def _ok_rows_by_key(rows: Sequence[dict]) -> dict:
+    return {_row_key(r): r for r in rows if r["status"] == "ok"}
+
+
+def _seed_waiting(by_key: dict, args: ValidateArgs, method: str, scale: float, backend: str) -> np.ndarray:
+    """Waiting of one (controller, scale, backend) in each of ``args.seeds``; NaN where the
+    run is missing or failed."""
+    rs = [by_key.get(args.key(method, scale, s, backend)) for s in args.seeds]
+    return np.array([r["mean_waiting"] if r is not None else math.nan for r in rs], float)
+
+
 def aggregate(rows: Sequence[dict], args: ValidateArgs) -> dict:
     """Per (controller, scale): ``{backend: {metric: mean over seeds, ...}}`` from the ok rows
     of the requested points; also ``n`` (seeds), ``std_waiting``, per-intersection means
     (``pi_waiting``, ``pi_passages``) and wall times."""
-    by_key = {_row_key(r): r for r in rows if r["status"] == "ok"}
+    by_key = _ok_rows_by_key(rows)
     out: dict = {}
     for m in args.methods:
         for sc in args.scales:
@@ -573,16 +584,12 @@ def controller_pairs(rows: Sequence[dict], args: ValidateArgs) -> dict:
     interval, not a p-value, and a missing seed must void the pair rather than shrink it."""
     from scipy.stats import t as student_t
 
-    by_key = {_row_key(r): r for r in rows if r["status"] == "ok"}
+    by_key = _ok_rows_by_key(rows)
 
     def diff(a: str, b: str, sc: float, backend: str) -> dict:
-        ds = []
-        for s in args.seeds:
-            ra, rb = by_key.get(args.key(a, sc, s, backend)), by_key.get(args.key(b, sc, s, backend))
-            if ra is None or rb is None or not (math.isfinite(ra["mean_waiting"]) and math.isfinite(rb["mean_waiting"])):
-                return {"n": 0, "mean": math.nan, "half": math.nan, "order": None}  # a missing run voids it
-            ds.append(ra["mean_waiting"] - rb["mean_waiting"])
-        d = np.array(ds, float)
+        d = _seed_waiting(by_key, args, a, sc, backend) - _seed_waiting(by_key, args, b, sc, backend)
+        if not np.isfinite(d).all():
+            return {"n": 0, "mean": math.nan, "half": math.nan, "order": None}  # a missing run voids it
         if len(d) < 2:
             return {"n": len(d), "mean": float(d.mean()) if len(d) else math.nan, "half": math.nan, "order": None}
         half = float(student_t.ppf(0.5 + PAIR_CONFIDENCE / 2, len(d) - 1) * d.std(ddof=1) / math.sqrt(len(d)))
@@ -646,15 +653,9 @@ def seed_set_reproducibility(rows: Sequence[dict], args: ValidateArgs, size: int
     seeds = list(args.seeds)
     if size < 1 or len(seeds) < 2 * size:
         return None
-    by_key = {_row_key(r): r for r in rows if r["status"] == "ok"}
+    by_key = _ok_rows_by_key(rows)
     pts = [(m, float(sc)) for m in args.methods for sc in args.scales]
-    w = np.full((len(BACKENDS), len(pts), len(seeds)), np.nan)
-    for bi, b in enumerate(BACKENDS):
-        for pi, (m, sc) in enumerate(pts):
-            for si, s in enumerate(seeds):
-                r = by_key.get(args.key(m, sc, s, b))
-                if r is not None:
-                    w[bi, pi, si] = r["mean_waiting"]
+    w = np.array([[_seed_waiting(by_key, args, m, sc, b) for m, sc in pts] for b in BACKENDS])  # [backend, point, seed]
     if not np.isfinite(w).all():
         return None
     pairs = disjoint_set_pairs(len(seeds), size, max_pairs)
