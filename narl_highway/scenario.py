@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from .demand import DemandTable
@@ -53,11 +53,21 @@ class Scenario:
     def _graphs(self, variant: str):
         cache = self.__dict__.setdefault("_compiled", {})
         if variant not in cache:
-            graph = load_lane_graph(self.net_path(variant))
+            net = self.net_path(variant)
+            graph = load_lane_graph(net)
+            if graph.source != str(net):
+                # the compile cache is keyed by content: a graph compiled from another folder's
+                # identical file names that file; errors must name this scenario's own
+                graph = replace(graph, source=str(net))
             ids = self.controlled
             mapping = self.metadata.get("unsignalized_junction_ids") if variant == "unsignalized" else None
             if mapping:
                 ids = tuple(mapping.get(c, c) for c in ids)
+            known = graph.junction_index()
+            missing = [c for c in ids if c not in known]
+            if missing:
+                where = self.folder / "scenario.json" if (self.folder / "scenario.json").is_file() else self.name
+                raise ScenarioError(f"{where}: controlled intersections not in {net}: {missing}")
             inter = build_intersections(graph, ids)
             routes = compile_routes(graph, inter, self.demand.routes, self.demand.route_ids)
             cache[variant] = (graph, inter, routes)
@@ -113,12 +123,40 @@ def read_scenario_folder(folder: Path) -> Scenario:
         meta = json.loads(meta_path.read_text())
     except json.JSONDecodeError as exc:
         raise ScenarioError(f"{meta_path}: invalid JSON ({exc})") from None
-    for key in ("signalized_net", "unsignalized_net", "demand", "controlled"):
-        if key not in meta:
-            raise ScenarioError(f"{meta_path}: missing key {key!r}")
+    _check_schema(meta, meta_path)
     nets = {"signalized": folder / meta["signalized_net"], "unsignalized": folder / meta["unsignalized_net"]}
     return Scenario(
         name=meta.get("name", folder.name), folder=folder, description=meta.get("description", ""),
         nets=nets, demand=DemandTable.read_csv(folder / meta["demand"]), controlled=tuple(meta["controlled"]),
         metadata=meta, defaults=meta.get("defaults", {}),
     )
+
+
+#: The keys of ``scenario.json`` that the code reads: key -> (required, what it must be,
+#: test). Other keys (provenance, licence, checks) are documentation and are not checked.
+_SCHEMA = {
+    "signalized_net": (True, "a file name (string)", lambda v: isinstance(v, str) and v != ""),
+    "unsignalized_net": (True, "a file name (string)", lambda v: isinstance(v, str) and v != ""),
+    "demand": (True, "a file name (string)", lambda v: isinstance(v, str) and v != ""),
+    # a bare string would be split into letters by tuple(): a list is required
+    "controlled": (True, "a list of junction ids (strings)",
+                   lambda v: isinstance(v, list) and all(isinstance(x, str) for x in v)),
+    "name": (False, "a string", lambda v: isinstance(v, str)),
+    "description": (False, "a string", lambda v: isinstance(v, str)),
+    "defaults": (False, "an object", lambda v: isinstance(v, dict)),
+    "unsignalized_junction_ids": (False, "an object mapping junction ids to junction ids (strings)",
+                                  lambda v: isinstance(v, dict) and all(isinstance(x, str) for x in v.values())),
+}
+
+
+def _check_schema(meta, meta_path: Path) -> None:
+    """A :class:`ScenarioError` naming the file and the key for a missing or mistyped key."""
+    if not isinstance(meta, dict):
+        raise ScenarioError(f"{meta_path}: expected a JSON object with keys {', '.join(k for k, v in _SCHEMA.items() if v[0])}, "
+                            f"got {type(meta).__name__}")
+    for key, (required, what, ok) in _SCHEMA.items():
+        if key not in meta:
+            if required:
+                raise ScenarioError(f"{meta_path}: missing key {key!r} ({what})")
+        elif not ok(meta[key]):
+            raise ScenarioError(f"{meta_path}: key {key!r} must be {what}, got {json.dumps(meta[key])[:80]}")
