@@ -22,6 +22,16 @@ from .fileio import atomic_write_text
 from .semantics import HUMAN, ROBOT, VehicleType
 
 
+#: Most departures one run may draw (refused up front above it, see :func:`check_departure_count`).
+#: About 1,000 times a 1,500 s Colorado Springs run (5,171); at :data:`BYTES_PER_DEPARTURE`
+#: that is about 1.3 GB, and on the light engine hours of simulation: above it, a value is a typo.
+MAX_DEPARTURES = 5_000_000
+#: Bytes of memory one departure takes in a run (the departure list and its sort temporaries,
+#: the light engine's ~35 per-vehicle arrays): 190 measured with tracemalloc on Colorado
+#: Springs (200,000 departures), rounded up. For the error message.
+BYTES_PER_DEPARTURE = 250
+
+
 @dataclass(frozen=True)
 class DemandTable:
     """Routes with Poisson rates. ``routes[i]`` is a tuple of edge ids, ``rates[i]`` veh/s."""
@@ -71,6 +81,10 @@ class DemandTable:
                     rates.append(rate)
         except FileNotFoundError:
             raise FileNotFoundError(f"demand file not found: {path}") from None
+        if not ids:  # a run on it would make no vehicle at all, without a word
+            raise ValueError(f"{path}: demand CSV has no routes (a header only)")
+        if not any(rates):
+            raise ValueError(f"{path}: every route of the demand CSV has rate 0 (no vehicle would depart)")
         try:
             return cls(tuple(ids), tuple(routes), np.array(rates))
         except ValueError as exc:
@@ -174,6 +188,7 @@ def generate_departures(
     _check_number("duration", duration, low=0.0, low_open=True)
     _check_number("rv_rate", rv_rate, low=0.0, high=1.0)
     _check_number("demand_scale", demand_scale, low=0.0)
+    check_departure_count(demand, duration, demand_scale)
     rng = np.random.default_rng(seed)
     rates = demand.rates * demand_scale
     counts = rng.poisson(rates * duration)
@@ -183,6 +198,23 @@ def generate_departures(
     order = np.lexsort((route, time))  # sorted by time, ties by route: stable and seed-determined
     is_rv = rng.random(route.shape[0]) < rv_rate
     return Departures(time[order], route[order], is_rv, demand.routes, demand.route_ids, float(duration))
+
+
+def expected_departures(demand: DemandTable, duration: float, demand_scale: float = 1.0) -> float:
+    """The mean number of departures :func:`generate_departures` draws (Poisson: the sum of rate x duration)."""
+    return demand.total_rate * float(demand_scale) * float(duration)
+
+
+def check_departure_count(demand: DemandTable, duration: float, demand_scale: float = 1.0) -> None:
+    """Refuse, before any allocation, a run of more than :data:`MAX_DEPARTURES` departures
+    (a ``--duration 1e12`` or ``--demand-scale 1e6`` typo), naming the count and the memory."""
+    n = expected_departures(demand, duration, demand_scale)
+    if n > MAX_DEPARTURES:
+        gb = n * BYTES_PER_DEPARTURE / 1e9
+        raise ValueError(
+            f"{duration:g} s at {demand.total_rate * 3600 * demand_scale:,.0f} veh/h (demand scale {demand_scale:g}) "
+            f"would draw about {n:,.3g} departures (~{gb:,.3g} GB of vehicle state); the limit is "
+            f"{MAX_DEPARTURES:,} (narl_highway.demand.MAX_DEPARTURES): shorten the duration or lower the demand scale")
 
 
 def _check_number(name: str, value: float, low: float | None = None, high: float | None = None, low_open: bool = False) -> None:
