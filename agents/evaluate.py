@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..fileio import atomic_write_csv, atomic_write_text, read_csv
+from ..fileio import atomic_write_csv, atomic_write_text
 from ..plots import pyplot, save_png
-from ..results_folder import check_settings, checkpoint_digests
+from ..results_folder import check_settings, checkpoint_digests, read_results_csv
 
 BASELINES = ("hv_signalized", "hv_unsignalized")
 RULES = ("fcfs", "always_go")
@@ -76,22 +76,38 @@ class EvalArgs:
 
     def validate(self) -> None:
         known = set(BASELINES) | set(RULES) | set(POLICY_METHODS)
+        for m, p in self.checkpoints.items():
+            # a typo (nral=PATH) or a method left out of --methods would be ignored without a word
+            if m not in POLICY_METHODS:
+                raise ValueError(f"--checkpoint names unknown method {m!r}; checkpoints are for "
+                                 f"{', '.join(sorted(POLICY_METHODS))}")
+            if m not in self.methods:
+                raise ValueError(f"--checkpoint {m}=... is given but method {m!r} is not run (methods: "
+                                 f"{', '.join(self.methods)}); add it to --methods or drop the checkpoint")
+            if not Path(p).exists():
+                raise FileNotFoundError(f"checkpoint for {m!r} not found: {p}")
         for m in self.methods:
             if m not in known:
                 raise ValueError(f"unknown method {m!r}; known: {sorted(known)}")
             if m in POLICY_METHODS and m not in self.checkpoints:
                 raise ValueError(f"method {m!r} needs a checkpoint (--checkpoint {m}=PATH)")
-        for m, p in self.checkpoints.items():
-            if not Path(p).exists():
-                raise FileNotFoundError(f"checkpoint for {m!r} not found: {p}")
         if int(self.runs) < 1 or int(self.first_seed) < 0:
             raise ValueError(f"runs must be >= 1 and first_seed >= 0, got runs={self.runs!r}, first_seed={self.first_seed!r}")
+        if not (isinstance(self.duration, (int, float)) and math.isfinite(self.duration) and self.duration > 0):
+            raise ValueError(f"duration must be a finite number of seconds > 0, got {self.duration!r}")
         if not (0 < self.measure_last <= self.duration):
             raise ValueError(f"measure_last must be in (0, duration], got {self.measure_last!r}")
+        if not (isinstance(self.rv_rate, (int, float)) and 0 <= self.rv_rate <= 1):
+            raise ValueError(f"rv_rate must be a number in [0, 1], got {self.rv_rate!r}")
         if not (isinstance(self.demand_scale, (int, float)) and math.isfinite(self.demand_scale) and self.demand_scale > 0):
             raise ValueError(f"demand_scale must be a finite number > 0, got {self.demand_scale!r}")
         if self.backend not in ("light", "sumo"):
             raise ValueError(f"backend must be 'light' or 'sumo', got {self.backend!r}")
+        from ..scenario import load_scenario
+        from ..simulation import check_run_size
+
+        # before any run or file: a duration the engine would round, or a run too big for memory
+        check_run_size(load_scenario(self.scenario), self.duration, demand_scale=self.demand_scale)
 
 
 def run_one(args: EvalArgs, method: str, seed: int) -> dict:
@@ -165,12 +181,16 @@ def evaluate(args: EvalArgs, progress: bool = True) -> dict:
 
 
 # -- files ------------------------------------------------------------------------------
+def _parse_row(r: dict) -> None:
+    int(r["seed"])
+    for key in COLUMNS:
+        r[key] = float(r[key])
+
+
 def read_rows(path: Path) -> list[dict]:
-    rows = read_csv(path)
-    for r in rows:
-        for key in COLUMNS:
-            r[key] = float(r[key])
-    return rows
+    """The rows of ``results.csv``; a cut last line is dropped with a warning (its run is
+    made again), a corrupt file is an error naming it (:func:`read_results_csv`)."""
+    return read_results_csv(path, ("method", "seed", "backend", *COLUMNS), _parse_row)
 
 
 def write_rows(path: Path, rows: list[dict]) -> None:

@@ -4,6 +4,8 @@ from __future__ import annotations
 import math
 import sys
 import time
+import warnings
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Optional
 
@@ -21,6 +23,37 @@ console = Console()
 def _fail(msg: str) -> None:
     console.print(f"[bold red]error:[/] {msg}")
     raise typer.Exit(2)
+
+
+def _check_numbers(**options: Optional[float]) -> None:
+    """Refuse NaN, infinite or negative values of float options (``--warmup nan`` would
+    otherwise pass every comparison unnoticed); None means not given. Options that must also
+    be > 0 or in a range are checked further where they are used."""
+    for name, value in options.items():
+        if value is not None and not (math.isfinite(value) and value >= 0):
+            _fail(f"--{name.replace('_', '-')} must be a finite number >= 0, got {value!r}")
+
+
+@contextmanager
+def _warnings_as_lines():
+    """The library's warnings (a dropped incomplete results row) as one 'warning:' line each."""
+    from rich.markup import escape
+
+    from .results_folder import IncompleteRowWarning
+
+    previous = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, IncompleteRowWarning):
+            console.print(f"[bold yellow]warning:[/] {escape(str(message))}")
+        else:
+            previous(message, category, filename, lineno, file, line)
+
+    warnings.showwarning = show
+    try:
+        yield
+    finally:
+        warnings.showwarning = previous
 
 
 def _load(name: str):
@@ -127,8 +160,15 @@ def simulate(
     from .engine.controllers import make_controller
     from .simulation import make_engine
 
+    _check_numbers(duration=duration, step_length=step_length, rv_rate=rv_rate, demand_scale=demand_scale, zone=zone,
+                   warmup=warmup)
     sc = _load(scenario)
     mode = {"signalized": "signal", "unsignalized": "priority"}.get(controller, "rv")
+    if mode != "rv" and rv_rate:
+        # refused rather than warned: under an HV baseline no RV is ever commanded, so the
+        # run would measure RV-typed vehicles driving as HVs and look like a controller result
+        _fail(f"--rv-rate is for the RV controllers (always_go, fcfs): with --controller {controller} the RVs "
+              "would never get a command; leave --rv-rate out (HV baselines run with 0 RVs)")
     ctrl = None
     try:
         if mode == "rv":
@@ -305,6 +345,7 @@ def evaluate(
     """The paper's protocol: a results table (markdown) and PNG plots; resumable."""
     from .agents.evaluate import EvalArgs, evaluate as run_eval
 
+    _check_numbers(duration=duration, measure_last=measure_last, rv_rate=rv_rate, demand_scale=demand_scale)
     ckpts = {}
     for item in checkpoint:
         if "=" not in item:
@@ -315,7 +356,8 @@ def evaluate(
         args = EvalArgs(scenario=sc_name(scenario), backend=backend, methods=tuple(methods.split(",")),
                         checkpoints=ckpts, runs=runs, first_seed=first_seed, duration=duration,
                         measure_last=measure_last, rv_rate=rv_rate, demand_scale=demand_scale, out_dir=str(out_dir))
-        r = run_eval(args)
+        with _warnings_as_lines():
+            r = run_eval(args)
     except (ValueError, FileNotFoundError) as exc:
         _fail(str(exc))
     console.print(r["table"])
@@ -339,8 +381,11 @@ def validate(
     quick: bool = typer.Option(False, "--quick", help="reduced variant for CI (grid-2x2, 300 s, 1 seed, 2 scales, 2 controllers)"),
 ):
     """Replay the same demand on the light engine and on SUMO; CSV, report.md and plots with agreement metrics; resumable."""
+    from .simulation import check_run_size
     from .validation.crosscheck import preflight, resolve_args, run_validation
     from .validation.sumo_runtime import SumoUnavailableError
+
+    _check_numbers(duration=duration, measure_last=measure_last, rv_rate=rv_rate, timeout=timeout)
 
     def floats(text, what):
         try:
@@ -363,8 +408,13 @@ def validate(
                             controllers=None if controllers is None else [c.strip() for c in controllers.split(",") if c.strip()],
                             checkpoints=ckpts, duration=duration, measure_last=measure_last, rv_rate=rv_rate,
                             out_dir=None if out_dir is None else str(out_dir), workers=workers, timeout=timeout)
-        sc_name(args.scenario)  # a clear error for an unknown scenario before any work
+        sc = _load(args.scenario)  # a clear error for an unknown scenario before any work
+        args.validate()
+        # a duration the engines would round, or runs too big for memory: before any run
+        check_run_size(sc, args.duration, demand_scale=max(args.scales))
         version = preflight(args)  # SUMO present, arguments and checkpoints fit: before any run
+    except typer.Exit:  # _fail's own exit (a RuntimeError): already reported
+        raise
     except SumoUnavailableError as exc:
         _fail(f"SUMO is needed for validate: {exc}")
     except (ValueError, FileNotFoundError, RuntimeError) as exc:
@@ -373,8 +423,9 @@ def validate(
     console.print(f"validate {args.scenario}: {len(args.methods)} controllers x {len(args.scales)} scales x "
                   f"{len(args.seeds)} seeds x 2 backends = {n} runs, {args.duration:g} s each (SUMO {version}); "
                   f"results in {args.out_dir}")
-    r = run_validation(args, check=False)
-    console.print(f"{r['executed']} runs made now ({n - r['executed'] - len(r['missing'])} finished before), "
+    with _warnings_as_lines():
+        r = run_validation(args, check=False)
+    console.print(f"{r['executed']} runs made now ({r['finished_before']} finished before), "
                   f"{len(r['failed'])} failed now")
     for label, err in r["failed"]:
         console.print(f"  [red]failed[/] {label}: {err[:300]}")

@@ -8,10 +8,13 @@ an error that names what differs, never a table mixing two versions.
 """
 from __future__ import annotations
 
+import csv
 import hashlib
+import io
 import json
+import warnings
 from pathlib import Path
-from typing import Mapping
+from typing import Callable, Mapping, Sequence
 
 from .fileio import atomic_write_text
 
@@ -40,7 +43,14 @@ def check_settings(out: str | Path, settings: Mapping, results: str = "results.c
     mine = {**settings, "engine_revision": ENGINE_REVISION}
     mine["checkpoints"] = dict(settings.get("checkpoints", {}))
     if path.exists():
-        old = json.loads(path.read_text())
+        try:
+            old = json.loads(path.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise ValueError(f"{path} is not valid JSON ({exc}); it records what the results beside it were made "
+                             "with: use another --out-dir, or delete the folder to start over") from None
+        if not isinstance(old, dict):
+            raise ValueError(f"{path} should hold a JSON object, got {type(old).__name__}; "
+                             "use another --out-dir, or delete the folder to start over")
         diff = [k for k in mine if k != "checkpoints" and old.get(k) != mine[k]]
         diff += [f"checkpoint {m}" for m, h in mine["checkpoints"].items() if old.get("checkpoints", {}).get(m, h) != h]
         if diff:
@@ -52,3 +62,49 @@ def check_settings(out: str | Path, settings: Mapping, results: str = "results.c
                          "use another --out-dir, or delete it to start over")
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(path, json.dumps(mine, indent=1, sort_keys=True))
+
+
+class IncompleteRowWarning(UserWarning):
+    """A results CSV ended in a cut line; the row was dropped and its run is made again."""
+
+
+def read_results_csv(path: str | Path, required: Sequence[str], parse: Callable[[dict], None]) -> list[dict]:
+    """The rows of a results CSV (``[]`` if there is none yet), each passed through ``parse``
+    (which converts its cells in place).
+
+    The writers end every row with a newline and replace the file atomically, so a last
+    line without one was cut (a copy or a disk that filled up): it is dropped with an
+    :class:`IncompleteRowWarning` and its run is made again, since resuming is the point.
+    Anything else that does not parse is a ``ValueError`` naming the file and the line."""
+    path = Path(path)
+    if not path.exists():
+        return []
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path}: not a text CSV ({exc}); use another --out-dir, or delete it to start over") from None
+    if text and not text.endswith("\n"):
+        cut = text.count("\n") + 1
+        text = text[:text.rfind("\n") + 1]
+        warnings.warn(f"{path}: line {cut} is incomplete (the file was cut off); dropped it, "
+                      "its run is made again", IncompleteRowWarning, stacklevel=2)
+    if not text:
+        return []
+    reader = csv.DictReader(io.StringIO(text, newline=""))
+    missing = [c for c in required if c not in (reader.fieldnames or ())]
+    if missing:
+        raise ValueError(f"{path}: not a results file of this command (no column {', '.join(missing)}); "
+                         "use another --out-dir, or delete it to start over")
+    rows = []
+    for row in reader:
+        line = reader.line_num
+        if None in row or any(v is None for v in row.values()):
+            raise ValueError(f"{path}: line {line} does not have one cell per column of the header; the file is "
+                             "corrupt: delete that line to re-run its run")
+        try:
+            parse(row)
+        except (ValueError, TypeError, KeyError) as exc:
+            raise ValueError(f"{path}: line {line} does not parse ({type(exc).__name__}: {exc}); the file is corrupt: "
+                             "delete that line to re-run its run") from None
+        rows.append(row)
+    return rows

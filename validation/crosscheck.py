@@ -45,9 +45,9 @@ from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
-from narl_highway.fileio import atomic_write_csv, atomic_write_text, read_csv
+from narl_highway.fileio import atomic_write_csv, atomic_write_text
 from narl_highway.plots import pyplot, save_png
-from narl_highway.results_folder import check_settings, checkpoint_digests
+from narl_highway.results_folder import check_settings, checkpoint_digests, read_results_csv
 
 __all__ = ["ValidateArgs", "QUICK", "RULE_CONTROLLERS", "HV_ONLY", "LABELS", "resolve_args", "preflight",
            "run_point", "run_validation", "aggregate", "agreement", "controller_pairs", "pair_summary",
@@ -302,7 +302,8 @@ def _label(point) -> str:
 def run_validation(args: ValidateArgs, progress: bool = True, runner: Callable | None = None,
                    check: bool = True) -> dict:
     """Run the missing points, then write the report. Returns ``executed`` (runs made by
-    this call), ``failed`` (labels and errors of this call's failures), ``complete``,
+    this call), ``failed`` (labels and errors of this call's failures), ``finished_before``
+    (points already done before this call), ``complete``,
     ``missing`` and the paths (``csv``, ``report``, ``plots``) and ``agreement``.
 
     ``runner`` replaces :func:`run_point` (tests); ``check=False`` skips :func:`preflight`."""
@@ -324,6 +325,7 @@ def run_validation(args: ValidateArgs, progress: bool = True, runner: Callable |
     index = {_row_key(r): i for i, r in enumerate(rows)}
     points = args.points()
     todo = [p for p in points if not (args.key(*p) in index and rows[index[args.key(*p)]]["status"] == "ok")]
+    finished_before = len(points) - len(todo)  # ok before this call; failed ones are retried in todo
     executed, failed = 0, []
 
     def record(point, value: dict | None, error: str, wall_total: float | None = None) -> None:
@@ -376,7 +378,7 @@ def run_validation(args: ValidateArgs, progress: bool = True, runner: Callable |
                     record(p, None, res.error.summary if res.error is not None else "unknown failure")
                 bar.update(1)
     report = write_report(args, rows)
-    report.update(executed=executed, failed=failed, csv=str(csv_path))
+    report.update(executed=executed, failed=failed, finished_before=finished_before, csv=str(csv_path))
     return report
 
 
@@ -401,18 +403,21 @@ def _row_key(r: dict) -> tuple:
 
 
 # ================================================================================ files
+def _parse_row(r: dict) -> None:
+    for k in _FLOAT_KEYS:
+        r[k] = float(r[k])
+    r["seed"] = int(r["seed"])
+    for k in _FLOAT_COLUMNS:
+        v = r.get(k, "")
+        r[k] = float(v) if v not in ("", None) else math.nan
+    for k in COLUMNS:
+        r.setdefault(k, "")
+
+
 def read_rows(path: str | Path) -> list[dict]:
-    rows = read_csv(path)
-    for r in rows:
-        for k in _FLOAT_KEYS:
-            r[k] = float(r[k])
-        r["seed"] = int(r["seed"])
-        for k in _FLOAT_COLUMNS:
-            v = r.get(k, "")
-            r[k] = float(v) if v not in ("", None) else math.nan
-        for k in COLUMNS:
-            r.setdefault(k, "")
-    return rows
+    """The rows of ``results.csv``; a cut last line is dropped with a warning (its run is
+    made again), a corrupt file is an error naming it (:func:`read_results_csv`)."""
+    return read_results_csv(path, KEY_COLUMNS + ("status",), _parse_row)
 
 
 def _cell(v) -> str:
