@@ -23,15 +23,24 @@ fails at once with a clear message; the function must be importable by name in t
 (a module-level function, or a ``functools.partial`` of one). By default the child's
 stdout and stderr (file descriptors 1 and 2, which SUMO writes to directly) are captured
 to a temporary file; on failure its tail is attached to the error as ``output_tail``.
+
+A child dies with its parent: a parent killed without a chance to clean up (SIGKILL, the
+OOM killer) would otherwise leave its SUMO child running, reparented to PID 1. On Linux
+the child asks the kernel for SIGKILL when its parent dies (``prctl(PR_SET_PDEATHSIG)``);
+everywhere a watchdog thread also ends it once its parent pid changes.
 """
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import multiprocessing as mp
 import multiprocessing.connection as mp_connection
 import os
 import pickle
 import signal
+import sys
 import tempfile
+import threading
 import time
 import traceback
 from dataclasses import dataclass
@@ -122,8 +131,40 @@ def invoke(target: Callable[..., Any], **kwargs: Any) -> Any:
 
 
 # --------------------------------------------------------------------------- child side
-def _child_main(conn, payload: bytes, output_path: str | None) -> None:
+#: Seconds between the watchdog's looks at the parent pid.
+WATCHDOG_INTERVAL_S = 1.0
+_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+
+
+def _watch_parent(parent_pid: int, interval_s: float = WATCHDOG_INTERVAL_S) -> None:
+    """Return never: end this process as soon as its parent is no longer ``parent_pid``
+    (the parent died and the child was reparented)."""
+    while os.getppid() == parent_pid:
+        time.sleep(interval_s)
+    os._exit(1)  # no atexit handlers: a half-used libsumo may crash in them
+
+
+def _die_with_parent(parent_pid: int | None) -> None:
+    """Make this process end when ``parent_pid`` dies, even by SIGKILL. (Strictly, the
+    kernel signal comes when the parent's *thread* that started us ends; the parent's
+    :func:`run_isolated_many` stays in that thread until its children are done.)"""
+    if parent_pid is None:
+        return
+    if sys.platform.startswith("linux"):
+        try:  # the kernel kills us the moment the parent goes, even inside SUMO's C++ code
+            libc = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
+            libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+        except (OSError, AttributeError):
+            pass  # the watchdog below still does it, within WATCHDOG_INTERVAL_S
+    if os.getppid() != parent_pid:  # the parent died before the death signal was armed
+        os._exit(1)
+    # fallback without prctl (and a second guard with it); needs the GIL, so it may lag a long C call
+    threading.Thread(target=_watch_parent, args=(parent_pid,), name="narl-parent-watchdog", daemon=True).start()
+
+
+def _child_main(conn, payload: bytes, output_path: str | None, parent_pid: int | None = None) -> None:
     """Entry point of the spawned child: unpickle, run, send one answer, exit."""
+    _die_with_parent(parent_pid)
     if output_path is not None:
         try:
             fd = os.open(output_path, os.O_WRONLY | os.O_APPEND)
@@ -178,7 +219,7 @@ class _Child:
             fd, self.output_path = tempfile.mkstemp(prefix="narl-isolated-", suffix=".log")
             os.close(fd)
         self.conn, child_conn = ctx.Pipe(duplex=False)
-        self.proc = ctx.Process(target=_child_main, args=(child_conn, payload, self.output_path),
+        self.proc = ctx.Process(target=_child_main, args=(child_conn, payload, self.output_path, os.getpid()),
                                 name=f"narl-isolated-{label or 'run'}", daemon=True)
         self.t0 = time.monotonic()
         try:
