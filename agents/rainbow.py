@@ -113,6 +113,7 @@ class RainbowAgent:
         self.num_updates = 0
         self.support = self.online.support
         self.metadata: dict[str, Any] = {}  # filled by load() with the checkpoint's metadata
+        self.train_state: dict[str, Any] | None = None  # filled by load(): the training loop's state, if saved
 
     # ----------------------------------------------------------------------------------
     def _tensor(self, x, dtype: torch.dtype) -> torch.Tensor:
@@ -228,10 +229,13 @@ class RainbowAgent:
 
     # ----------------------------------------------------------------------------------
     def save(self, path: str | os.PathLike, metadata: Mapping[str, Any] | None = None, policy_only: bool = False,
-             half: bool = False) -> Path:
+             half: bool = False, train_state: Mapping[str, Any] | None = None) -> Path:
         """Atomically write a checkpoint (temp file in the same directory, fsync,
         os.replace). ``metadata``: plain data, e.g. the observation layout and the
-        scenario name, checked again by ``load``.
+        scenario name, checked again by ``load``. ``train_state``: plain data of the
+        training loop (iteration, step counters, arguments) stored in the same file, so
+        weights and loop state are never out of step; ``load`` puts it in
+        ``agent.train_state`` (None for files without it).
 
         ``policy_only``: only the online network (no target, optimizer or noise state):
         enough to act and evaluate, a quarter of the size, for shipping trained
@@ -239,6 +243,8 @@ class RainbowAgent:
         A policy-only file cannot resume training."""
         meta = dict(metadata or {})
         _check_metadata(meta)
+        if train_state is not None:
+            _check_metadata(dict(train_state), "train_state")
         payload = {
             "format": CHECKPOINT_FORMAT,
             "config": self.cfg.to_dict(),
@@ -257,6 +263,8 @@ class RainbowAgent:
             online = {k: (v.half() if half and v.is_floating_point() else v) for k, v in payload["online"].items()}
             payload = {k: payload[k] for k in ("format", "config", "obs_dim", "n_actions", "seed", "metadata")}
             payload.update(online=online, policy_only=True)
+        elif train_state is not None:
+            payload["train_state"] = dict(train_state)
         buf = io.BytesIO()
         torch.save(payload, buf)
         path = atomic_write_bytes(path, buf.getvalue())
@@ -332,6 +340,7 @@ class RainbowAgent:
         if payload.get("noise_generator_device") == agent.device.type and "noise_generator" in payload:
             agent.noise_generator.set_state(payload["noise_generator"])
         agent.metadata = dict(meta)
+        agent.train_state = payload.get("train_state")
         return agent
 
 

@@ -8,16 +8,22 @@ and one prioritized replay buffer. At an episode's time limit the open n-step wi
 are emitted with bootstrapping (truncation, not termination); on reset nothing partial
 crosses over, so no transition straddles two episodes.
 
-Checkpoints (agent, optimizer, noise generator, config, observation layout, scenario)
-and a JSON state file are written atomically every ``checkpoint_every`` iterations and
-at the end; ``resume=True`` continues from the last one. At the end ``policy.pt`` holds
-the online network alone in float16, the small file to ship and evaluate. The replay buffer is not saved
-(it can be GBs): a resumed run refills it for ``learning_starts`` transitions before
-learning again.
+A checkpoint (agent, optimizer, noise generator, config, observation layout, scenario,
+and the loop's state: iteration, step and episode counters, arguments) is one file
+written atomically every ``checkpoint_every`` iterations and at the end, so weights and
+iteration can never be out of step; ``state.json`` beside it repeats the loop's state
+for reading (resume reads the checkpoint; runs from before it held the state read
+``state.json``). ``resume=True`` continues from the last checkpoint and purges the
+TensorBoard scalars that the interrupted run logged after it; a run dir that holds a
+run is never written over unless ``overwrite=True`` (which removes that run's files
+first). At the end ``policy.pt`` holds the online network alone in float16, the small
+file to ship and evaluate. The replay buffer is not saved (it can be GBs): a resumed run
+refills it for ``learning_starts`` transitions before learning again.
 """
 from __future__ import annotations
 
 import json
+import shutil
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -55,6 +61,8 @@ class TrainArgs:
     """iterations between checkpoints"""
     resume: bool = False
     """continue from ``run_dir``'s last checkpoint"""
+    overwrite: bool = False
+    """replace the run already in ``run_dir`` (its checkpoint, state, policy and TensorBoard logs)"""
     env: dict[str, Any] = field(default_factory=dict)
     """further env config overrides (nested dicts merge with the env defaults)"""
     rainbow: RainbowConfig = field(default_factory=RainbowConfig)
@@ -65,6 +73,10 @@ class TrainArgs:
             raise ValueError(f"policy must be one of {POLICIES}, got {self.policy!r}")
         if not (0.0 <= float(self.rv_rate) <= 1.0):
             raise ValueError(f"rv_rate must be in [0, 1], got {self.rv_rate!r}")
+        if float(self.rv_rate) == 0.0:
+            raise ValueError("rv_rate 0 gives no RVs: there is no policy to train (give --rv-rate a share above 0)")
+        if self.resume and self.overwrite:
+            raise ValueError("--resume and --overwrite both given: continue the run in run_dir or replace it, not both")
         if int(self.iterations) < 1:
             raise ValueError(f"iterations must be >= 1, got {self.iterations!r}")
         if int(self.checkpoint_every) < 1:
@@ -126,21 +138,33 @@ def train(args: TrainArgs, progress: bool = True) -> dict:
         torch.set_num_threads(1)  # small networks: threads only add overhead (measured 40x on 2 cores)
     run_dir = Path(args.run_dir)
     ckpt_path, state_path = run_dir / "checkpoint.pt", run_dir / "state.json"
+    _check_run_dir(args)  # before any work: nothing in run_dir is touched if it fails
 
     env = make_env(args)
     meta = checkpoint_metadata(env, args)
     start_iter, global_step, episodes = 0, 0, 0
-    if args.resume and ckpt_path.exists():
-        agent = RainbowAgent.load(ckpt_path, expected_obs_dim=env.obs_dim, expected_metadata=meta, device=args.device)
-        state = json.loads(state_path.read_text())
+    if args.resume:
+        agent = RainbowAgent.load(ckpt_path, device=args.device)
+        state = agent.train_state
+        if state is None:  # a run from before the state went into the checkpoint
+            if not state_path.is_file():
+                raise ValueError(f"cannot resume {run_dir}: {ckpt_path.name} holds no training state and there is "
+                                 f"no {state_path.name} beside it")
+            state = json.loads(state_path.read_text())
         _check_resume_args(state.get("args", {}), _jsonable(args), run_dir)
+        _check_fits(agent, ckpt_path, env.obs_dim, meta)
         start_iter, global_step, episodes = state["iteration"], state["global_step"], state["episodes"]
     else:
         agent = RainbowAgent(env.obs_dim, 2, cfg, seed=args.seed)
+        if args.overwrite:
+            _remove_run(run_dir)  # only now: every check above passed, the new run starts
     buffer = PrioritizedReplayBuffer(cfg.buffer_capacity, env.obs_dim, alpha=cfg.per_alpha, eps=cfg.per_eps,
                                      seed=args.seed + 1)
     nstep = NStepAccumulator(cfg.n_step, cfg.gamma, env.obs_dim)
-    writer = SummaryWriter(str(run_dir / "tb"))
+    # on resume, hide what the interrupted run logged after its checkpoint (the discarded
+    # timeline): TensorBoard drops every earlier event at a step >= purge_step; the
+    # checkpoint's own step was logged before it was written, so it is kept
+    writer = SummaryWriter(str(run_dir / "tb"), purge_step=global_step + 1 if args.resume else None)
     total_steps = args.iterations * cfg.env_steps_per_iteration
 
     def store(batch) -> None:
@@ -192,19 +216,91 @@ def train(args: TrainArgs, progress: bool = True) -> dict:
             writer.add_scalar("losses/mean_q", last["mean_q"], global_step)
         bar.set_postfix(steps=global_step, sps=f"{sps:.0f}", ups=f"{ups:.1f}", loss=f"{last.get('loss', float('nan')):.3f}")
         if (iteration + 1) % args.checkpoint_every == 0 or iteration + 1 == args.iterations:
-            agent.save(ckpt_path, metadata=meta)
-            atomic_write_text(state_path, json.dumps({"iteration": iteration + 1, "global_step": global_step,
-                                                      "episodes": episodes, "args": _jsonable(args)}, indent=1))
+            state = {"iteration": iteration + 1, "global_step": global_step, "episodes": episodes,
+                     "args": _jsonable(args)}
+            writer.flush()  # the scalars up to the checkpoint are on disk with it (later ones a resume purges)
+            agent.save(ckpt_path, metadata=meta, train_state=state)  # weights and loop state: one file
+            atomic_write_text(state_path, json.dumps(state, indent=1))  # the same, for reading
     writer.close()
     # the shippable policy: online network only, float16 (a few MB; cannot resume training)
     agent.save(run_dir / "policy.pt", metadata=meta, policy_only=True, half=True)
     wall = time.perf_counter() - t0
     return {"checkpoint": str(ckpt_path), "policy": str(run_dir / "policy.pt"), "global_step": global_step, "updates": agent.num_updates,
             "episodes": episodes, "wall_s": wall, "env_steps_per_s": (global_step - steps0) / max(wall, 1e-9),
-            "updates_per_s": (agent.num_updates - updates0) / max(wall, 1e-9), "device": str(device)}
+            "updates_per_s": (agent.num_updates - updates0) / max(wall, 1e-9), "device": str(device),
+            "start_iteration": start_iter}
 
 
-_RESUME_KEYS = ("scenario", "backend", "policy", "rv_rate", "seed", "duration", "env")
+_RUN_FILES = ("checkpoint.pt", "state.json", "policy.pt", "tb")  # what a run writes in its run dir
+
+
+def _run_files(run_dir: Path) -> list[str]:
+    """The run files present in ``run_dir`` (an empty ``tb`` folder is no run)."""
+    present = []
+    for name in _RUN_FILES:
+        p = run_dir / name
+        if p.is_symlink() or (p.exists() and not (p.is_dir() and not any(p.iterdir()))):
+            present.append(name)
+    return present
+
+
+def _check_run_dir(args: TrainArgs) -> None:
+    """Refuse a run dir that cannot hold a run, a run that would be written over, and a
+    resume with nothing to resume; then make the folder."""
+    run_dir = Path(args.run_dir)
+    for p in (run_dir, *run_dir.parents):  # the nearest existing one must be a folder
+        if p.exists():
+            if not p.is_dir():
+                where = "" if p == run_dir else f": {p} is a file"
+                raise ValueError(f"run dir {run_dir} is not a folder{where}; give --run-dir a folder")
+            break
+    present = _run_files(run_dir)
+    if args.resume:
+        if not (run_dir / "checkpoint.pt").is_file():
+            what = "does not exist" if not run_dir.exists() else "has no checkpoint.pt"
+            hint = ("start with --overwrite to replace what is there" if present else "start without --resume")
+            raise ValueError(f"nothing to resume: run dir {run_dir} {what}; {hint}")
+    elif present and not args.overwrite:
+        raise ValueError(f"run dir {run_dir} already holds a run ({', '.join(present)}): pass --resume to continue it, "
+                         f"--overwrite to replace it, or give another --run-dir")
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"cannot make run dir {run_dir}: {exc.strerror}") from None
+
+
+def _remove_run(run_dir: Path) -> None:
+    """Remove the run files of ``run_dir`` and nothing else; the checkpoint goes first, so
+    an interrupted removal never leaves a resumable mix of two runs."""
+    for name in _RUN_FILES:
+        p = run_dir / name
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p)
+        elif p.is_symlink() or p.exists():
+            p.unlink()
+
+
+def _check_fits(agent, path: Path, obs_dim: int, meta: dict) -> None:
+    """The resumed checkpoint was made for this env (observation size, scenario, layout)."""
+    from .rainbow import CheckpointMismatchError
+
+    if agent.obs_dim != int(obs_dim):
+        raise CheckpointMismatchError(f"{path}: checkpoint observation size obs_dim={agent.obs_dim} but the "
+                                      f"environment gives obs_dim={int(obs_dim)}")
+    for key, want in meta.items():
+        if agent.metadata.get(key) != want:
+            raise CheckpointMismatchError(f"{path}: checkpoint metadata {key!r} is {agent.metadata.get(key)!r} "
+                                          f"but expected {want!r}")
+
+
+_RESUME_KEYS = ("scenario", "backend", "policy", "rv_rate", "seed", "duration", "env", "rainbow")
+_RESUME_FREE = ("rainbow.device", "rainbow.seed", "rainbow.iterations")  # may change on resume (seed: see "seed")
+# the command-line option of a setting, where its name is not the setting's
+_OPTION = {"rainbow.hidden_sizes": "--hidden", "rainbow.env_steps_per_iteration": "--steps-per-iteration",
+           "rainbow.target_update_period": "--target-update", "env.reward.alpha": "--neighbor-weight",
+           "env.reward.local_waiting": "--local-waiting", "env.warmup": "--warmup", "env.demand_scale": "--demand-scale"}
+_SAME_NAME = ("scenario", "backend", "policy", "rv_rate", "seed", "duration", "rainbow.learning_starts",
+              "rainbow.buffer_capacity", "rainbow.batch_size", "rainbow.train_frequency", "rainbow.gamma")
 
 
 def _pruned(value):
@@ -215,15 +311,32 @@ def _pruned(value):
     return value
 
 
+def _flat(value, prefix: str = "") -> dict:
+    """Nested dicts as {"a.b": leaf}."""
+    if isinstance(value, dict):
+        return {k2: v2 for k, v in value.items() for k2, v2 in _flat(v, f"{prefix}{k}.").items()}
+    return {prefix[:-1]: value}
+
+
 def _check_resume_args(saved: dict, now: dict, run_dir: Path) -> None:
-    """Resuming under other settings would continue a different experiment: refuse it."""
-    diff = [k for k in _RESUME_KEYS if k in saved and _pruned(saved[k]) != _pruned(now[k])]
+    """Resuming under other settings would continue a different experiment: refuse it,
+    naming each setting (and its option) with the run's value and the one given now."""
+    old = _flat({k: _pruned(saved[k]) for k in _RESUME_KEYS if k in saved})
+    new = _flat({k: _pruned(now[k]) for k in _RESUME_KEYS if k in saved})
+    diff = [k for k in sorted(set(old) | set(new)) if k not in _RESUME_FREE and old.get(k) != new.get(k)]
     if diff:
-        detail = ", ".join(f"{k}: {_pruned(saved[k])!r} in the run, {_pruned(now[k])!r} now" for k in diff)
-        raise ValueError(f"cannot resume {run_dir} with other settings ({detail}); use another --run-dir")
+        def name(k):
+            option = _OPTION.get(k) or ("--" + k.split(".")[-1].replace("_", "-") if k in _SAME_NAME else None)
+            return f"{k} ({option})" if option else k
+
+        detail = "; ".join(f"{name(k)}: {old.get(k, 'unset')!r} in the run, {new.get(k, 'unset')!r} now" for k in diff)
+        raise ValueError(f"cannot resume {run_dir} with other settings ({detail}); resume with the run's settings or "
+                         f"use another --run-dir")
 
 
 def _jsonable(args: TrainArgs) -> dict:
+    """The arguments as plain JSON data (tuples as lists), the same read back from the
+    checkpoint or from state.json."""
     d = asdict(args)
     d["rainbow"] = args.rainbow.to_dict()
-    return d
+    return json.loads(json.dumps(d))

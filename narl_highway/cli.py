@@ -246,6 +246,7 @@ def train(
     duration: float = typer.Option(1500.0, help="simulated s per training episode"),
     warmup: float = typer.Option(500.0, help="s; the episode metrics are measured after it"),
     resume: bool = typer.Option(False, help="continue from run_dir's checkpoint"),
+    overwrite: bool = typer.Option(False, help="replace the run already in run_dir (else a run there is refused)"),
     checkpoint_every: int = 50,
     learning_starts: int = typer.Option(5000, help="transitions before the first update"),
     buffer_capacity: int = 1_000_000,
@@ -276,13 +277,15 @@ def train(
                             target_update_period=target_update, gamma=gamma, hidden_sizes=hidden_sizes)
         args = TrainArgs(scenario=sc_name(scenario), backend=backend, policy=policy, rv_rate=rv_rate,
                          iterations=iterations, seed=seed, device=device, run_dir=str(rd), duration=duration,
-                         checkpoint_every=checkpoint_every, resume=resume,
+                         checkpoint_every=checkpoint_every, resume=resume, overwrite=overwrite,
                          env={"warmup": min(warmup, duration / 2), "demand_scale": demand_scale,
                               "reward": {"alpha": neighbor_weight, "local_waiting": local_waiting}},
                          rainbow=cfg)
         r = run_train(args)
     except (ValueError, RuntimeError, FileNotFoundError) as exc:
         _fail(str(exc))
+    if resume:
+        console.print(f"resumed {rd} from iteration {r['start_iteration']}")
     console.print(f"checkpoint {r['checkpoint']}: {r['global_step']} decision steps, {r['updates']} updates, "
                   f"{r['episodes']} episodes in {r['wall_s']:.0f} s on {r['device']} "
                   f"({r['env_steps_per_s']:.1f} env steps/s, {r['updates_per_s']:.1f} updates/s)")

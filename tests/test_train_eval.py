@@ -88,7 +88,7 @@ def test_evaluate_resumes_and_reports_fair_accounting(tmp_path, one_torch_thread
     with pytest.raises(ValueError, match="first_seed"):
         dataclasses.replace(args, first_seed=-1).validate()
     before = (tmp_path / "eval" / "results.csv").read_text()
-    train(_args(tmp_path, iterations=2, seed=7), progress=False)
+    train(_args(tmp_path, iterations=2, seed=7, overwrite=True), progress=False)  # another run in its place
     with pytest.raises(ValueError, match="checkpoint narl"):
         evaluate(args, progress=False)
     assert (tmp_path / "eval" / "results.csv").read_text() == before
