@@ -123,6 +123,7 @@ _METRIC_ROWS = [
     ("total_time_spent_h", "total time spent (veh-h)", "{:.1f}"), ("mean_travel_time", "mean travel time (s)", "{:.1f}"),
     ("conflicts_controlled", "conflicts (controlled)", "{}"), ("conflicts", "conflicts (all junctions)", "{}"),
     ("collisions", "hard collisions", "{}"), ("forced_commits", "forced commits", "{}"),
+    ("merge_overlaps", "merge overlaps (0 expected)", "{}"),
     ("max_rv_hold", "longest RV hold (s)", "{:.0f}"), ("rv_share_spread", "RV share spread (std)", "{:.3f}"),
 ]
 
@@ -153,6 +154,8 @@ def simulate(
     demand_scale: float = 1.0,
     zone: float = typer.Option(30.0, help="control-zone length, m"),
     warmup: float = typer.Option(500.0, help="measurement starts here, s"),
+    check_invariants: bool = typer.Option(False, "--check-invariants",
+                                          help="check the engine's physics invariants after every step (slower)"),
 ):
     """Run a scenario with a controller and print the metrics table."""
     from tqdm import tqdm
@@ -176,12 +179,17 @@ def simulate(
         rv = rv_rate if rv_rate is not None else (0.0 if mode != "rv" else 0.6)
         eng = make_engine(sc, duration=duration, seed=seed, rv_rate=rv, demand_scale=demand_scale, junction_mode=mode,
                           step_length=step_length, control_zone_length=zone,
-                          measure_start=warmup if warmup < duration else 0.0)
+                          measure_start=warmup if warmup < duration else 0.0, check_invariants=check_invariants)
     except ValueError as exc:
         _fail(str(exc))
     t0 = time.perf_counter()
+    from .engine.invariants import InvariantViolation
+
     with tqdm(total=eng.n_steps, desc=f"{sc.name} {controller}", unit="step", file=sys.stderr) as bar:
-        eng.run(ctrl, progress=lambda e: bar.update(1))
+        try:
+            eng.run(ctrl, progress=lambda e: bar.update(1))
+        except InvariantViolation as exc:
+            _fail(f"physics invariant violated: {exc}")
     wall = time.perf_counter() - t0
     s = eng.metrics.summary()
     console.print(_metrics_table([(controller, s)], f"{sc.name}: {duration:g} s, step {step_length:g} s, RV {rv:.0%}, "

@@ -94,3 +94,30 @@ def junction_entry_times(eng) -> np.ndarray:
         new = inside[np.isnan(entered[inside])]
         entered[new] = eng.time
     return entered
+
+
+def merge_net(tmp: Path, kind: str, speed: float = 13.89) -> Path:
+    """Two streams onto one lane. ``"parallel"``: a 2-lane road ``ab`` (500 m), 2-lane
+    ``bc`` (350 m), then the 1-lane ``cd`` that only ``bc_0`` connects to: vehicles use both
+    lanes of ``ab`` (both lead on for the whole strategic look-ahead) and all take ``bc_0``
+    at junction b (``bc_1`` does not lead on), over parallel links that are not foes, so
+    only the engine's merge leaders order them. ``"y"``: the 1-lane
+    ``ab`` and ``db`` joining into the 1-lane ``bc`` at a priority junction."""
+    if kind == "parallel":
+        nodes = {"a": (0, 0), "b": (500, 0), "c": (850, 0), "d": (1200, 0)}
+        edges = [("ab", "a", "b", 2), ("bc", "b", "c", 2), ("cd", "c", "d", 1)]
+    elif kind == "y":
+        nodes = {"a": (0, 0), "b": (400, 0), "c": (800, 0), "d": (0, 60)}
+        edges = [("ab", "a", "b", 1), ("db", "d", "b", 1), ("bc", "b", "c", 1)]
+    else:
+        raise ValueError(f"merge_net: unknown kind {kind!r}")
+    nod = tmp / f"{kind}.nod.xml"
+    edg = tmp / f"{kind}.edg.xml"
+    nod.write_text("<nodes>" + "".join(f'<node id="{n}" x="{x}" y="{y}" type="priority"/>'
+                                       for n, (x, y) in nodes.items()) + "</nodes>")
+    edg.write_text("<edges>" + "".join(f'<edge id="{e}" from="{f}" to="{t}" numLanes="{n}" speed="{speed}" priority="1"/>'
+                                       for e, f, t, n in edges) + "</edges>")
+    out = tmp / f"{kind}.net.xml"
+    subprocess.run([_tool("netconvert"), "--node-files", str(nod), "--edge-files", str(edg), "--no-turnarounds", "true",
+                    "-o", str(out)], check=True, capture_output=True)
+    return out

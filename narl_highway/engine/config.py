@@ -24,6 +24,7 @@ class EngineConfig:
     measure_end: float | None = None  # s: end of the window (default: the run's duration)
     max_lookahead_lanes: int = 8  # lanes searched ahead for a leader across lane ends
     strategic_lookahead: float = 300.0  # m past an edge's end over which a vehicle prefers the lanes that lead on along its route (SUMO's LC2013 looks 10 s of driving ahead, 20 s for changes to the left: 140-280 m at 50 km/h)
+    check_invariants: bool = False  # check the physics invariants after every step (engine/invariants.py); for tests and debugging, slows a run
     hv: VehicleType = field(default_factory=lambda: HUMAN)
     rv: VehicleType = field(default_factory=lambda: ROBOT)
 

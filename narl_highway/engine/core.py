@@ -28,7 +28,8 @@ from ..semantics import GO, STOP
 from .config import EngineConfig
 from .idm import csr_expand, idm_acceleration
 from .kernels import (entry_conflicts, insert_vehicles, junction_blocked, lane_rear_space, link_members, lookahead,
-                      tl_phases, transitions)
+                      merge_leaders, tl_phases, transitions)
+from .invariants import StepSnapshot, check_step
 from .metrics import MetricsRecorder
 
 PENDING, ACTIVE, ARRIVED = 0, 1, 2
@@ -41,6 +42,10 @@ class EngineError(RuntimeError):
 
 
 class Engine:
+    #: the engine moves its vehicles itself (a backend that mirrors another simulator's
+    #: movement sets this False: its physics are not this engine's to check)
+    moves_vehicles = True
+
     def __init__(self, graph: LaneGraph, inter: Intersections, routes: CompiledRoutes, departures: Departures,
                  config: EngineConfig | None = None, duration: float | None = None):
         self.config = config or EngineConfig()
@@ -82,6 +87,9 @@ class Engine:
         self.hold = np.zeros(n)  # s held stopped under a Stop command in the current zone
         self.rv_conflict = np.zeros(n, bool)  # set on entering a junction with a conflict
         self.entered_go = np.zeros(n, bool)  # RV inside a controlled junction it entered on Go
+        # lane a vehicle inside a junction will leave it onto (chosen as it enters); on a
+        # normal lane, the choice its look-ahead made for the next junction (-1: none)
+        self.exit_target = np.full(n, -1, np.int32)
         types = [c.rv if rv else c.hv for rv in self.is_rv.tolist()] if n else []
         self.length = np.array([t.length for t in types], dtype=np.float64)
         self.min_gap = np.array([t.min_gap for t in types], dtype=np.float64)
@@ -113,6 +121,7 @@ class Engine:
         self._lane_in_controlled = g.lane_internal & (
             self._link_ctrl[np.maximum(g.lane_link, 0)] >= 0 if g.n_links else np.zeros(g.n_lanes, bool))
         self.metrics = MetricsRecorder(self)
+        self.forced_now = np.zeros(0, np.int64)  # vehicles that made a forced commit in the last step
         self._requests = np.zeros(0, np.int64)
         self.last_entries = _empty_entries()
 
@@ -151,6 +160,9 @@ class Engine:
             raise EngineError(f"the run is finished (t = {self.time:g} s of {self.duration:g} s); reset to run again")
         if vehicles is not None:
             self._apply_commands(vehicles, actions)
+        checking = self.config.check_invariants and self.moves_vehicles
+        before = StepSnapshot.take(self) if checking else None
+        self.forced_now = np.zeros(0, np.int64)
         self.last_entries = _empty_entries()  # before _insert: the SUMO backend steps SUMO there
         self._insert()
         act = self.active
@@ -161,6 +173,8 @@ class Engine:
         act = self.active
         self.metrics.record_step(act)
         self._requests = self._compute_requests(act) if self._rv_mode else np.zeros(0, np.int64)
+        if checking:
+            check_step(self, before)
 
     def run(self, controller=None, progress=None) -> None:
         """Step to the end; ``controller(engine) -> (vehicles, actions)`` in rv mode."""
@@ -243,18 +257,31 @@ class Engine:
         lane_rear[s_lane[is_rear]] = s_pos[is_rear] - self.length[s_act[is_rear]]
         lane_rear_speed[s_lane[is_rear]] = self.speed[s_act[is_rear]]
         # --- look ahead across lane ends for the front vehicles --------------------------
+        # inside junctions: where each vehicle will leave (chosen on entering), and how far
+        ii = np.flatnonzero(g.lane_internal[lane])
+        iv = act[ii]
+        i_link = g.lane_link[lane[ii]]
+        i_front = g.lane_link_offset[lane[ii]] + pos[ii]
+        i_vpos = i_front - g.link_length[i_link]  # the front, from the exit lane's start (<= 0)
+        i_target = self.exit_target[iv]
+        # lane choices at a junction's exit count the vehicles inside heading to each lane
+        rear_space = np.minimum(lane_rear, g.lane_length)
+        np.minimum.at(rear_space, i_target, i_vpos - self.length[iv])
         fi = np.flatnonzero(front)
         fv = act[fi]
         horizon = np.maximum(c.approach_horizon, v[fi] ** 2 / (2 * self.decel[fv]) + v[fi] * 3)
         r = self.routes
-        rear_space = np.minimum(lane_rear, g.lane_length)
-        gap_f, lead_f, first_link, exit_lane, app_link, app_dist = lookahead(
+        gap_f, lead_f, first_link, exit_lane, exits, exit_dists, app_link, app_dist = lookahead(
             fv, lane[fi], pos[fi], self.k[fv], horizon, self.route_base, self.route_len, r.edges, g.lane_internal,
             g.lane_next, g.lane_length, g.lane_passenger, g.edge_lane_ptr, g.edge_lanes, g.conn_key, g.conn_to_lane,
-            g.conn_link, g.n_edges, g.link_first_lane, lane_rear, lane_rear_speed, rear_space, c.max_lookahead_lanes,
-            c.strategic_lookahead)
+            g.conn_link, g.n_edges, g.link_first_lane, g.link_to_lane, g.link_length, lane_rear, lane_rear_speed,
+            rear_space, c.max_lookahead_lanes, c.strategic_lookahead, self.exit_target)
         gap[fi] = gap_f
         lead_v[fi] = lead_f
+        # the exit lane a front vehicle saw is the one it takes if it enters in this step
+        outside = ~g.lane_internal[lane[fi]]
+        self.exit_target[fv[outside]] = exit_lane[outside]
+        self._exit_room = rear_space
         # --- junction decisions ----------------------------------------------------------
         # At the line of each of the next links on a front vehicle's way (not only the
         # first: over a short lane, or from inside a small junction, the next line is within
@@ -289,6 +316,7 @@ class Engine:
                                                      lane_rear_speed)
             np.minimum.at(stop_dist, fi[e_row[blocked]], d_stop[blocked])
             entries_forced = np.unique(fv[e_row[forced]])
+            self.forced_now = entries_forced
             self.committed[entries_forced] = True
             self.metrics.forced_commits += int(len(entries_forced))
         # RVs told to Stop halt at the controlled line even from upstream lanes
@@ -298,23 +326,64 @@ class Engine:
                 sv = act[stopping]
                 dl = self._line_distance(sv)
                 stop_dist[stopping] = np.minimum(stop_dist[stopping], dl)
-        # --- IDM ----------------------------------------------------------------------
+        # --- merges: who enters each lane from a junction first -------------------------
+        # every vehicle inside a junction, for the lane it will leave onto, and every front
+        # vehicle for each lane its look-ahead will enter from a junction ahead (after the
+        # junction decisions: one that must halt short of a lane does not enter it first)
         v0 = g.lane_speed[lane] * self.speed_factor[act]
+        a_merge = np.full(len(act), _INF)  # the hardest IDM response to a merge leader
+        v_safe = self._safe_speed(act, gap, lead_v)
+        hard_gap = gap.copy()  # what a vehicle may not move past in this step
+        x_row, x_col = np.nonzero(exits >= 0)
+        q_row = np.r_[ii, fi[x_row]]
+        if len(q_row):
+            q_veh = act[q_row]
+            q_target = np.r_[i_target, exits[x_row, x_col]]
+            q_vpos = np.r_[i_vpos, -exit_dists[x_row, x_col]]
+            i_wait = self._link_wait[i_link]
+            halted_inside = np.isfinite(i_wait) & (i_front <= i_wait + 0.1) & (v[ii] < c.waiting_speed) & ~self.entered_go[iv]
+            excluded = (stop_dist[q_row] < -q_vpos) | np.r_[halted_inside, np.zeros(len(x_row), bool)]
+            m_gap, m_lead, m_hard = merge_leaders(np.lexsort((q_veh, q_vpos, q_target)), q_target, q_vpos, excluded,
+                                                  q_veh, self.length, self.speed, lane_rear, lane_rear_speed,
+                                                  c.stop_line_margin)
+            # each entry is an obstacle of its own (a vehicle may see several merges ahead)
+            led = np.isfinite(m_gap)
+            r, mv = q_row[led], q_veh[led]
+            a_entry = idm_acceleration(v[r], v0[r], m_gap[led], v[r] - m_lead[led], self.accel[mv], self.decel[mv],
+                                       self.tau[mv], self.delta[mv], self.min_gap[mv])
+            np.minimum.at(a_merge, r, a_entry)
+            np.minimum.at(v_safe, r, self._safe_speed(mv, m_gap[led], m_lead[led]))
+            # a merge leader is braked for within the emergency deceleration: where even that
+            # is not enough, the vehicle leaving the junction does not fit (a merge-overlap
+            # event, counted by _transitions)
+            reach = np.maximum(v - self.emergency[act] * dt, 0.0) * dt
+            np.minimum.at(hard_gap, r, np.maximum(m_hard[led], reach[r]))
+        # --- IDM ----------------------------------------------------------------------
         line_gap = stop_dist - c.stop_line_margin + self.min_gap[act]
         use_line = line_gap < gap
         eff_gap = np.where(use_line, line_gap, gap)
         eff_dv = v - np.where(use_line, 0.0, lead_v)
         a = idm_acceleration(v, v0, eff_gap, eff_dv, self.accel[act], self.decel[act], self.tau[act],
                              self.delta[act], self.min_gap[act])
-        a = np.maximum(a, -self.emergency[act])
+        a = np.maximum(np.minimum(a, a_merge), -self.emergency[act])
         v_new = np.maximum(v + a * dt, 0.0)
+        v_new = np.minimum(v_new, np.maximum(v_safe, v - self.emergency[act] * dt))
         # never pass through the leader, never overshoot a line it must halt at
-        v_new = np.minimum(v_new, np.maximum(gap, 0.0) / dt)
+        v_new = np.minimum(v_new, np.maximum(hard_gap, 0.0) / dt)
         v_new = np.minimum(v_new, np.maximum(stop_dist - c.stop_line_margin, 0.0) / dt)
         self.speed[act] = v_new
         self.pos[act] = pos + v_new * dt
         self.stand_time[act] = np.where(v_new < c.waiting_speed, self.stand_time[act] + dt, 0.0)
         self._transitions(act)
+
+    def _safe_speed(self, veh: np.ndarray, gap: np.ndarray, lead_v: np.ndarray) -> np.ndarray:
+        """Krauss's safe speed, as SUMO's followers keep: the fastest from which ``veh`` can
+        still stop behind its leader, should the leader brake at the emergency limit, by
+        braking no harder than that itself. IDM alone closes in too fast on a slow leader
+        found late, and its next step would then need more than the emergency limit."""
+        b, dt = self.emergency[veh], self.dt
+        room = np.maximum(gap, 0.0) + lead_v * lead_v / (2.0 * b)
+        return -b * dt + np.sqrt((b * dt) ** 2 + 2.0 * b * room)
 
     def _junction_blocked(self, act, veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exit_to, app_veh,
                           app_link, app_dist, lane_rear, lane_rear_speed):
@@ -356,11 +425,13 @@ class Engine:
     def _transitions(self, act: np.ndarray) -> None:
         """Carry vehicles past lane ends: into junctions, out of them, or off the network."""
         g, r = self.graph, self.routes
-        veh, link = transitions(act, self.time + self.dt, self.state, self.lane, self.pos, self.k, self.arrive_time,
-                                self.length, self.route_base, self.route_len, r.edges, g.lane_internal, g.lane_next,
-                                g.lane_length, g.lane_passenger, g.edge_lane_ptr, g.edge_lanes, g.conn_key, g.conn_to_lane,
-                                g.conn_link, g.n_edges, g.link_first_lane, self._lane_rear_space(),
-                                self.config.strategic_lookahead)
+        veh, link, merged = transitions(
+            act, self.time + self.dt, self.state, self.lane, self.pos, self.speed, self.k, self.arrive_time,
+            self.length, self.route_base, self.route_len, r.edges, g.lane_internal, g.lane_next, g.lane_length,
+            g.lane_passenger, g.lane_edge, g.edge_lane_ptr, g.edge_lanes, g.conn_key, g.conn_to_lane, g.conn_link,
+            g.n_edges, g.link_first_lane, g.link_length, g.link_to_lane, self._lane_rear_space(), self._exit_room,
+            self.config.strategic_lookahead, self.exit_target, self.dt)
+        self.metrics.record_merge_overlaps(np.unique(merged))
         if len(veh):
             self._on_junction_entry(veh, link)
 

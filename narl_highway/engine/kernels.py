@@ -38,44 +38,49 @@ IMPATIENCE_BRAKING_DELAY = 30.0
 @njit(cache=True)
 def lookahead(fv, lane0, pos0, k0, horizon, route_base, route_len, route_edges, lane_internal, lane_next,
               lane_length, lane_passenger, edge_lane_ptr, edge_lanes, conn_key, conn_to_lane, conn_link, n_edges,
-              link_first_lane, lane_rear, lane_rear_speed, rear_space, max_depth, strategic_lookahead):
+              link_first_lane, link_to_lane, link_length, lane_rear, lane_rear_speed, rear_space, max_depth,
+              strategic_lookahead, exit_target):
     """For lane-front vehicles ``fv``: the gap to the first vehicle ahead on the lanes of
     their route (inf if none within ``horizon``), its speed, the junction link they take
     at the end of their current lane (-1 when on an internal lane or at route end), and
     the lane they will take after that link (-1 if not reached), and the first ``APPROACH_LINKS`` links
     on their way with the distance to each (for the approach times of right of way).
 
-    Leaving a junction, the walk continues on the lane :func:`choose_lane` will pick
-    (the lane choice happens there), so a vehicle sees the queue it will join.
+    The lane a vehicle will leave a junction onto is chosen as its walk enters the link
+    (:func:`choose_lane`; for a vehicle inside, the lane chosen on entering it:
+    ``exit_target``), and the walk goes on there, so a vehicle sees the queue it will
+    join. ``exits`` and ``exit_dists``: those lanes, for the links on its way up to the
+    first vehicle ahead (up to ``APPROACH_LINKS``; the link that vehicle is on included),
+    with the distance to each lane's start (for the merge leaders of
+    :func:`merge_leaders`).
     """
     n = fv.shape[0]
     gap = np.full(n, np.inf)
     lead_v = np.zeros(n)
     first_link = np.full(n, -1, np.int32)
     exit_lane = np.full(n, -1, np.int32)
-    # up to two junction links met along the way, with the distance to their entry:
-    # what this vehicle is approaching (right of way must see vehicles upstream of a
-    # short lane, not only those on the lane that feeds the link)
+    exits = np.full((n, APPROACH_LINKS), -1, np.int32)
+    exit_dists = np.full((n, APPROACH_LINKS), np.inf)
+    # junction links met along the way, with the distance to their entry: what this
+    # vehicle is approaching (right of way must see vehicles upstream of a short lane,
+    # not only those on the lane that feeds the link)
     app_link = np.full((n, APPROACH_LINKS), -1, np.int32)
     app_dist = np.full((n, APPROACH_LINKS), np.inf)
-    n_app = np.zeros(n, np.int64)
     for i in range(n):
         v = fv[i]
         cur = lane0[i]
         k = k0[i]
         dist = lane_length[cur] - pos0[i]
+        n_app = 0
+        n_exit = 0
+        leaving = exit_target[v] if lane_internal[cur] else -1  # the exit lane of the link it is in
         for depth in range(max_depth):
             if lane_internal[cur]:
                 nl = lane_next[cur]
                 if nl >= 0 and not lane_internal[nl]:
                     k += 1
-                    chosen, _ = choose_lane(v, k, route_base, route_len, route_edges, edge_lane_ptr, edge_lanes,
-                                            lane_passenger, conn_key, conn_to_lane, n_edges, rear_space, lane_length,
-                                            strategic_lookahead)
-                    if chosen >= 0:
-                        nl = chosen
-                    if exit_lane[i] < 0 and first_link[i] >= 0:
-                        exit_lane[i] = nl
+                    if leaving >= 0:
+                        nl = leaving
             else:
                 if k + 1 >= route_len[v]:
                     break
@@ -86,10 +91,19 @@ def lookahead(fv, lane0, pos0, k0, horizon, route_base, route_len, route_edges, 
                 link = conn_link[c]
                 if depth == 0:
                     first_link[i] = link
-                if n_app[i] < APPROACH_LINKS:
-                    app_link[i, n_app[i]] = link
-                    app_dist[i, n_app[i]] = dist
-                    n_app[i] += 1
+                if n_app < APPROACH_LINKS:
+                    app_link[i, n_app] = link
+                    app_dist[i, n_app] = dist
+                    n_app += 1
+                leaving, _ = choose_lane(v, k + 1, route_base, route_len, route_edges, edge_lane_ptr, edge_lanes,
+                                         lane_passenger, conn_key, conn_to_lane, n_edges, rear_space, lane_length,
+                                         strategic_lookahead, link_to_lane[link])
+                if depth == 0:
+                    exit_lane[i] = leaving
+                if leaving >= 0 and n_exit < APPROACH_LINKS:
+                    exits[i, n_exit] = leaving
+                    exit_dists[i, n_exit] = dist + link_length[link]
+                    n_exit += 1
                 nl = link_first_lane[link]
             if nl < 0:
                 break
@@ -101,7 +115,7 @@ def lookahead(fv, lane0, pos0, k0, horizon, route_base, route_len, route_edges, 
             cur = nl
             if dist >= horizon[i]:
                 break
-    return gap, lead_v, first_link, exit_lane, app_link, app_dist
+    return gap, lead_v, first_link, exit_lane, exits, exit_dists, app_link, app_dist
 
 
 #: :func:`_reach` scores a continuation as edges reached x this + metres (metres < this)
@@ -207,9 +221,14 @@ def route_connection(ln, v, k, route_base, route_len, route_edges, lane_length, 
     return best
 
 
+#: m of free space another lane must offer over the one a junction link leads to for a
+#: vehicle leaving the junction to take it instead (:func:`choose_lane`)
+KEEP_LANE_SPACE = 10.0
+
+
 @njit(cache=True)
 def choose_lane(v, k, route_base, route_len, route_edges, edge_lane_ptr, edge_lanes, lane_passenger, conn_key,
-                conn_to_lane, n_edges, rear, lane_length, strategic_lookahead):
+                conn_to_lane, n_edges, rear, lane_length, strategic_lookahead, preferred=-1):
     """Lane of route edge ``k`` for vehicle ``v``: among the passenger lanes connecting to
     its next edge, those that lead on farthest along its route without a lane change
     (:func:`_reach`, counted up to ``strategic_lookahead`` m past the edge's end), and
@@ -219,10 +238,16 @@ def choose_lane(v, k, route_base, route_len, route_edges, edge_lane_ptr, edge_la
     short edges: a turn lane reached over a few metres, or over a ramp's short edges, is
     only reachable from some lanes; without it, turning vehicles would queue on every
     lane and block the through traffic behind them. A lane that leads on for the whole
-    look-ahead counts as good as any: SUMO's vehicles take it and change lanes later."""
+    look-ahead counts as good as any: SUMO's vehicles take it and change lanes later.
+
+    ``preferred``: leaving a junction, the lane its link leads to. It wins among equally
+    good lanes unless another has at least :data:`KEEP_LANE_SPACE` m more free space: as
+    in SUMO, a vehicle keeps the lane its link gives it unless changing gains room, so
+    parallel streams through a junction stay parallel instead of all choosing one lane
+    (and merging there)."""
     edge = route_edges[route_base[v] + k]
     last = k + 1 >= route_len[v]
-    best, best_space, best_reach = -1, -np.inf, -1.0
+    best, best_score, best_reach = -1, -np.inf, -1.0
     for r in range(edge_lane_ptr[edge], edge_lane_ptr[edge + 1]):
         ln = edge_lanes[r]
         if not lane_passenger[ln]:
@@ -233,9 +258,59 @@ def choose_lane(v, k, route_base, route_len, route_edges, edge_lane_ptr, edge_la
                            n_edges, strategic_lookahead)
             if reach <= 0.0:
                 continue  # no connection to the next edge
-        if reach > best_reach + _REACH_TIE or (reach >= best_reach - _REACH_TIE and rear[ln] > best_space):
-            best, best_space, best_reach = ln, rear[ln], reach
-    return best, best_space
+        score = rear[ln] + (KEEP_LANE_SPACE if ln == preferred else 0.0)
+        if reach > best_reach + _REACH_TIE or (reach >= best_reach - _REACH_TIE and score > best_score):
+            best, best_score, best_reach = ln, score, reach
+    return best, (rear[best] if best >= 0 else -np.inf)
+
+
+@njit(cache=True)
+def merge_leaders(order, target, vpos, excluded, veh, length, speed, lane_rear, lane_rear_speed, stop_line_margin):
+    """Leaders of vehicles about to enter a lane from a junction, by that lane (their
+    ``target``): SUMO's junction leaders on a merge. Vehicles inside a junction and the
+    lane-front vehicles whose look-ahead reaches the lane will enter it in order of
+    ``vpos`` (m: the front's position relative to the target lane's start, < 0), whatever
+    internal lane they are on: two links that end on one lane merge there (and so do
+    parallel links whose vehicles chose the same lane at the junction's exit).
+
+    ``order`` sorts the vehicles by (target, vpos, slot). Each follows the nearest vehicle
+    ahead of it in that order that is not ``excluded`` (held before a line or wait point:
+    it will not enter first), or, with none, the target lane's rearmost vehicle. A
+    leader alongside (its rear not yet ahead of the follower's front) is not followed at
+    a negative gap: the follower must be able to stop short of the lane's start until it
+    is ahead (as SUMO stops a vehicle at the crossing point of a foe leader it cannot
+    follow yet). Returns per vehicle the gap, the leader's speed (inf and 0 without a
+    leader), and the distance it may not move past in this step (``hard``): a leader on
+    another lane is only passed through at the lane's start, so until then the follower
+    brakes for it by IDM (within its deceleration limits) rather than being cut to the
+    gap at once."""
+    n = order.shape[0]
+    gap = np.full(n, np.inf)
+    hard = np.full(n, np.inf)
+    lead_v = np.zeros(n)
+    nxt = -1  # the nearest vehicle ahead that is not excluded, on the same target
+    for q in range(n - 1, -1, -1):
+        i = order[q]
+        t = target[i]
+        if q == n - 1 or target[order[q + 1]] != t:
+            nxt = -1
+        if nxt >= 0:
+            g = vpos[nxt] - length[veh[nxt]] - vpos[i]
+            to_lane = max(-vpos[i] - stop_line_margin, 0.0)
+            if g >= 0.0:
+                gap[i] = g
+                lead_v[i] = speed[veh[nxt]]
+                hard[i] = max(g, to_lane)
+            else:
+                gap[i] = to_lane
+                hard[i] = to_lane
+        elif lane_rear[t] < np.inf:
+            gap[i] = lane_rear[t] - vpos[i]
+            lead_v[i] = lane_rear_speed[t]
+            hard[i] = gap[i]
+        if not excluded[i]:
+            nxt = i
+    return gap, lead_v, hard
 
 
 @njit(cache=True)
@@ -279,15 +354,37 @@ def insert_vehicles(cand, time_now, depart_speed, state, lane, pos, speed, k, in
 
 
 @njit(cache=True)
-def transitions(act, t_end, state, lane, pos, k, arrive_time, length, route_base, route_len, route_edges,
-                lane_internal, lane_next, lane_length, lane_passenger, edge_lane_ptr, edge_lanes, conn_key, conn_to_lane,
-                conn_link, n_edges, link_first_lane, rear, strategic_lookahead):
+def transitions(act, t_end, state, lane, pos, speed, k, arrive_time, length, route_base, route_len, route_edges,
+                lane_internal, lane_next, lane_length, lane_passenger, lane_edge, edge_lane_ptr, edge_lanes, conn_key,
+                conn_to_lane, conn_link, n_edges, link_first_lane, link_length, link_to_lane, rear, exit_room,
+                strategic_lookahead, exit_target, dt):
     """Carry vehicles past lane ends: into junction links (returned as entry events),
-    along internal lanes, onto the next edge (choosing its lane), or off the network."""
+    along internal lanes, onto the next edge, or off the network.
+
+    A vehicle leaves a junction onto its ``exit_target`` (the lane chosen when it entered
+    the link, that its merge leaders were judged on: :func:`merge_leaders`), or, without
+    one, the lane :func:`choose_lane` picks now. ``rear`` (per lane, the free length at its
+    start after this step's movement) is what the lane held before anyone entered it in
+    this step: a vehicle that would enter past it does not fit. It is then placed at that
+    rear (its speed cut by the distance lost), or, where no room is left at all, held at
+    the end of its internal lane, stopped: a merge-overlap event, returned, which the
+    junction leaders make never happen (the metrics count them); vehicles that entered one
+    lane in the same step are settled the same way, front first. ``exit_room``: per lane,
+    its free length counting the vehicles inside junctions that will enter it (negative
+    where one will)."""
     n_entries = 0
+    n_merge = 0
+    n_exits = 0
     # a vehicle can cross more than one junction in a step only over very short edges
-    entry_vehicle = np.empty(4 * act.shape[0] + 4, np.int64)
-    entry_link = np.empty(4 * act.shape[0] + 4, np.int64)
+    cap = 4 * act.shape[0] + 4
+    entry_vehicle = np.empty(cap, np.int64)
+    entry_link = np.empty(cap, np.int64)
+    merge_vehicle = np.empty(cap, np.int64)
+    exit_vehicle = np.empty(cap, np.int64)
+    exit_from = np.empty(cap, np.int64)
+    exit_to = np.empty(cap, np.int64)
+    room = rear.copy()  # for lane choices now: updated as vehicles enter
+    exit_room = exit_room.copy()  # for exit-lane choices on entering a junction: updated likewise
     for i in range(act.shape[0]):
         v = act[i]
         for _ in range(16):
@@ -300,18 +397,35 @@ def transitions(act, t_end, state, lane, pos, k, arrive_time, length, route_base
                 if lane_internal[nl]:
                     lane[v] = nl
                     pos[v] = excess
-                else:
-                    k[v] += 1
-                    new_lane, _ = choose_lane(v, k[v], route_base, route_len, route_edges, edge_lane_ptr, edge_lanes,
-                                              lane_passenger, conn_key, conn_to_lane, n_edges, rear, lane_length,
-                                              strategic_lookahead)
+                    continue
+                edge = route_edges[route_base[v] + k[v] + 1]
+                new_lane = exit_target[v]
+                if new_lane < 0 or lane_edge[new_lane] != edge:
+                    new_lane, _ = choose_lane(v, k[v] + 1, route_base, route_len, route_edges, edge_lane_ptr,
+                                              edge_lanes, lane_passenger, conn_key, conn_to_lane, n_edges, room,
+                                              lane_length, strategic_lookahead, nl)
                     if new_lane < 0:
                         new_lane = nl
-                    lane[v] = new_lane
-                    # the look-ahead saw this lane's queue; never overlap the vehicle ahead
-                    pos[v] = max(0.0, min(excess, rear[new_lane]))
-                    if pos[v] - length[v] < rear[new_lane]:
-                        rear[new_lane] = pos[v] - length[v]
+                if rear[new_lane] < lane_length[new_lane] and excess > rear[new_lane] + 1e-6:
+                    merge_vehicle[n_merge] = v
+                    n_merge += 1
+                    if rear[new_lane] < 0.0:  # no room at all: it stays inside, stopped
+                        pos[v] = lane_length[ln]
+                        speed[v] = 0.0
+                        exit_target[v] = new_lane
+                        break
+                    speed[v] = max(0.0, speed[v] - (excess - rear[new_lane]) / dt)
+                    excess = rear[new_lane]
+                k[v] += 1
+                lane[v] = new_lane
+                pos[v] = excess
+                exit_target[v] = -1
+                exit_vehicle[n_exits] = v
+                exit_from[n_exits] = ln
+                exit_to[n_exits] = new_lane
+                n_exits += 1
+                if excess - length[v] < room[new_lane]:
+                    room[new_lane] = excess - length[v]
             else:
                 if k[v] + 1 >= route_len[v]:
                     state[v] = 2
@@ -323,10 +437,49 @@ def transitions(act, t_end, state, lane, pos, k, arrive_time, length, route_base
                 link = conn_link[c]  # our lane choice guarantees a connection
                 lane[v] = link_first_lane[link]
                 pos[v] = excess
+                # the exit lane: the look-ahead's choice (the one its merge leaders were
+                # judged on in this step); without one, chosen now
+                edge = route_edges[route_base[v] + k[v] + 1]
+                t = exit_target[v]
+                if t < 0 or lane_edge[t] != edge:
+                    t, _ = choose_lane(v, k[v] + 1, route_base, route_len, route_edges, edge_lane_ptr, edge_lanes,
+                                       lane_passenger, conn_key, conn_to_lane, n_edges, exit_room, lane_length,
+                                       strategic_lookahead, link_to_lane[link])
+                exit_target[v] = t
+                if t >= 0:
+                    exit_room[t] = min(exit_room[t], excess - link_length[link] - length[v])
                 entry_vehicle[n_entries] = v
                 entry_link[n_entries] = link
                 n_entries += 1
-    return entry_vehicle[:n_entries], entry_link[:n_entries]
+    # vehicles that entered one lane in this step, front first: each behind the one before
+    # it (the lane's vehicles from before are ahead of them all: ``rear``)
+    key = np.empty(n_exits)
+    for j in range(n_exits):
+        key[j] = exit_to[j] * 1e7 - pos[exit_vehicle[j]] if lane[exit_vehicle[j]] == exit_to[j] else np.inf
+    order = np.argsort(key)
+    prev = -1
+    free = 0.0
+    for q in range(n_exits):
+        j = order[q]
+        if key[j] == np.inf:
+            break  # it went on past the lane it entered
+        v, ln = exit_vehicle[j], exit_to[j]
+        if ln != prev:
+            prev, free = ln, rear[ln]
+        if pos[v] > free + 1e-6:
+            merge_vehicle[n_merge] = v
+            n_merge += 1
+            if free < 0.0:  # no room at all: back to the end of its internal lane, stopped
+                lane[v] = exit_from[j]
+                pos[v] = lane_length[exit_from[j]]
+                k[v] -= 1
+                exit_target[v] = ln
+                speed[v] = 0.0
+                continue
+            speed[v] = max(0.0, speed[v] - (pos[v] - free) / dt)
+            pos[v] = free
+        free = pos[v] - length[v]
+    return entry_vehicle[:n_entries], entry_link[:n_entries], merge_vehicle[:n_merge]
 
 
 @njit(cache=True)
@@ -557,8 +710,10 @@ def junction_blocked(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exi
                         b = False
                     else:
                         b = True
-        if b and v * v / (2.0 * emergency[x]) > d_stop[i] + 0.5:
-            hopeless[i] = True
+        # a vehicle that cannot stop even at emergency deceleration goes on (here and in
+        # the arbitration below, which must not hold it either)
+        hopeless[i] = v * v / (2.0 * emergency[x]) > d_stop[i] + 0.5
+        if hopeless[i]:
             b = False
         blocked[i] = b
     # same-step arbitration between vehicles about to enter foe links, or to move on from

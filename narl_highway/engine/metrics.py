@@ -36,6 +36,11 @@ class MetricsRecorder:
         self.conflicts_per_junction = np.zeros(n_j, np.int64)
         self.rv_conflicts = 0
         self.forced_commits = 0
+        # vehicles that, leaving a junction, would have overlapped the vehicle ahead (placed
+        # behind it, or held inside): a physics defect, 0 expected (the engine's merge
+        # leaders prevent it), counted so that it can never come back silently
+        self.merge_overlaps = 0
+        self.merge_overlap_vehicles = np.zeros(0, np.int64)  # those of the last step
         self.collisions = 0
         self.collisions_per_junction = np.zeros(n_j, np.int64)
         self.vehicle_updates = 0
@@ -79,6 +84,10 @@ class MetricsRecorder:
             j = e.graph.link_junction[src[pair_first]]
             self.collisions += int(pair_first.sum())
             np.add.at(self.collisions_per_junction, j, 1)
+
+    def record_merge_overlaps(self, veh: np.ndarray) -> None:
+        self.merge_overlaps += int(len(veh))
+        self.merge_overlap_vehicles = veh
 
     def record_conflicts(self, junction: np.ndarray, conflict: np.ndarray, rv_caused: np.ndarray) -> None:
         np.add.at(self.conflicts_per_junction, junction[conflict], 1)
@@ -157,6 +166,7 @@ class MetricsRecorder:
             "conflicts_controlled": int(self.conflicts_per_junction[e.inter.junction].sum()) if n_i else 0,
             "rv_conflicts": int(self.rv_conflicts),
             "forced_commits": int(self.forced_commits),
+            "merge_overlaps": int(self.merge_overlaps),
             "collisions": int(self.collisions),
             "max_rv_hold": float(max(rv_hold_max, float(e.hold[e.is_rv & (e.state == 1)].max(initial=0.0)))),
             "vehicle_updates": int(self.vehicle_updates),
