@@ -1,0 +1,24 @@
+"""Every script in examples/ runs to the end on a small grid (the README shows them)."""
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+EXAMPLES = sorted((Path(__file__).resolve().parents[1] / "examples").glob("*.py"))
+
+
+def test_there_are_examples():
+    assert EXAMPLES, "examples/ holds no script"
+
+
+@pytest.mark.parametrize("script", EXAMPLES, ids=lambda p: p.name)
+def test_example_runs_on_a_small_grid(script):
+    r = subprocess.run([sys.executable, str(script), "grid-2x2", "300"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    m = re.search(r"over (\d+) passages", r.stdout)
+    assert m, r.stdout
+    assert int(m.group(1)) > 0  # vehicles got through the controlled intersections
