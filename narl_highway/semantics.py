@@ -1,4 +1,4 @@
-"""Shared semantics of both backends (DESIGN.md section 3), in one place.
+"""Shared semantics of both backends (docs/semantics.md), in one place.
 
 The lightweight engine and the libsumo backend import these definitions; neither keeps
 a copy. Changing a number here changes it on both sides, which is what makes a

@@ -1,6 +1,6 @@
 """Build the Colorado Springs scenario folder from the reference data.
 
-    python -m narl_highway.scenarios.build_colorado --source /work/shared/data/colorado_springs
+    python -m narl_highway.scenarios.build_colorado --source DIR
 
 writes ``scenarios/colorado_springs/`` (or ``--out DIR``):
 
@@ -43,7 +43,7 @@ from ._tools import (
 SOURCE_NET = "colorado.net.xml"
 SOURCE_ROUTES = "colorado_1000s_3333v.rou.xml"
 SOURCE_PERIOD_S = 1000.0
-DEFECT_TL = "J0"  # the signal program named in the design notes
+DEFECT_TL = "J0"  # the signal program with the known clearance defect (see the README)
 OBSERVED_COLLISION_LINKS = [4, 8]  # J0 links of the SUMO collisions (see the README): victim's link, collider's link
 BUILDER_VERSION = 1
 
@@ -399,7 +399,7 @@ def render_readme(meta: dict) -> str:
             "should yield, but a vehicle with a `G` does not yield, so both streams enter together: SUMO lets them "
             "in, and so does the light engine (engine revision 7); their crossings count as conflicts "
             "(HV-Signalized, seed 0, demand x1: all 14 of SUMO's hard collisions and 38 of the light engine's 41 "
-            "are at this junction; top-level README, \"Light engine vs SUMO\").")
+            "are at this junction; `docs/fidelity.md` at the top of the repository).")
     add(f"- Links green together (`G` or `g`) that are foes while neither yields per the response matrix: "
         f"{len(kd['green_foe_pairs_without_yield'])} in the whole net. At `J0` every foe pair that is green "
         "together is a `G`/`g` pair in which the `g` stream yields.")
@@ -428,8 +428,8 @@ def render_readme(meta: dict) -> str:
         "internal lane `_8_0`. So the conflict at `J0` is a clearance problem (a stream released while "
         "foe vehicles that entered on the previous green are still inside, with no all-red time, and SUMO's "
         "permissive `g` not protecting them), not two foe `G` streams in one phase: the `G`/`G` state-string "
-        "check above does not flag it. The design notes report 17 collisions at one internal lane in a run with "
-        "IDM and their own departures. The programs are shipped as given (only made static); a fix of the plan "
+        "check above does not flag it. An earlier feasibility run (IDM, other departures) saw 17 collisions at "
+        "one internal lane. The programs are shipped as given (only made static); a fix of the plan "
         "(for example an all-red interval after phase 3) would be a documented scenario change.\n")
     return "\n".join(L) + "\n"
 

@@ -1,7 +1,7 @@
 """Right of way over short lanes, turns waiting inside junctions (lane choice: test_lane_choice.py).
 
 These are the rules that made the engine agree with SUMO per intersection on Colorado
-Springs (README, "Junctions" under modelling choices); each test pins one of them down.
+Springs (docs/semantics.md, "Right of way at junctions"); each test pins one of them down.
 """
 from __future__ import annotations
 

@@ -3,7 +3,7 @@
 The engine has no lane changing on an edge: a vehicle picks its lane when it enters an
 edge. These tests pin down how it picks on the Colorado net, at the places where a wrong
 pick made turning vehicles queue on every lane and block the through traffic behind them
-(README, "Lane choice" under modelling choices).
+(docs/semantics.md, "Vehicles", lanes).
 """
 from __future__ import annotations
 

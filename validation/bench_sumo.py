@@ -7,8 +7,8 @@ statistics (:func:`.replay.replay_departures`): vehicle-updates per second, wall
 inserted / arrived / still queued, teleports and collisions.
 
 Inputs, when not given: the scenario files ``scenarios/colorado_springs/`` (
-``signalized.net.xml.gz``, ``demand.csv``); if those do not exist, the reference data
-``../shared/data/colorado_springs/`` (``colorado.net.xml`` and a demand table derived
+``signalized.net.xml.gz``, ``demand.csv``); if those do not exist, the original
+reference files in ``REFERENCE_DIR`` (``colorado.net.xml`` and a demand table derived
 from ``colorado_1000s_3333v.rou.xml``: one row per distinct route, rate = count / 1000 s).
 
 Command line (timings are printed, never asserted; compare them only side by side)::

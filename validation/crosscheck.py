@@ -3,7 +3,7 @@
 For every (controller, demand scale, seed) the same realized departure list (one seed
 draws it: :func:`narl_highway.simulation.make_departures`) runs once on the lightweight
 engine and once on libsumo, with the same step length, duration and measurement window
-(DESIGN.md sections 3 and 7; issue 5 items 4 and 5).
+(docs/semantics.md, docs/fidelity.md).
 
 - Controllers: ``hv_signalized`` (all HVs, signals), ``hv_unsignalized`` (all HVs,
   priority rules on the traffic-lights-discarded net), ``fcfs`` and ``always_go`` (rule
@@ -28,7 +28,7 @@ figures: passages, arrivals, total time spent), Kendall tau of the controller ra
 each scale, the ratio light/SUMO per point, the Pearson r of per-intersection waiting
 pooled over points, the throughput ratio (arrivals light/SUMO) and the wall-clock ratio
 of the two backends (seconds in ``run`` only: the SUMO figure includes mirroring SUMO's
-state into the shared arrays, not the process start). Targets (issue 5): the same
+state into the shared arrays, not the process start). Targets (docs/fidelity.md): the same
 controller ranking at every scale, Spearman >= 0.9 on waiting, and every HV-only point
 within a factor 1.5. Beside the ranking target, :func:`controller_pairs` says which pairs
 of controllers each backend can order at all with the seeds run (a paired t-interval of
@@ -72,7 +72,7 @@ QUICK = dict(scenario="grid-2x2", seeds=(0,), scales=(0.5, 1.0), controllers=("h
 FULL = dict(scenario="colorado_springs", seeds=(0, 1, 2), scales=(0.5, 0.75, 1.0, 1.25),
             controllers=tuple(RULE_CONTROLLERS), duration=1500.0, measure_last=1000.0, out_dir="runs/validate")
 
-#: Agreement targets of issue 5.
+#: Agreement targets (docs/fidelity.md).
 SPEARMAN_TARGET = 0.9
 HV_FACTOR_TARGET = 1.5
 

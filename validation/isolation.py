@@ -1,6 +1,6 @@
 """Run functions in separate *spawned* processes.
 
-libsumo holds one simulation per process in global state (DESIGN.md section 4), so every
+libsumo holds one simulation per process in global state, so every
 SUMO run gets a process of its own, started with the ``spawn`` method (never ``fork``:
 a forked copy of a process that has loaded libsumo, torch or threads is not safe), and
 never a thread.

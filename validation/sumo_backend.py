@@ -2,7 +2,7 @@
 
 SUMO moves the vehicles; everything we measure is computed by the lightweight engine's
 own code from SUMO's positions and speeds, so both backends share one definition of
-every figure (DESIGN.md section 3):
+every figure (docs/semantics.md):
 
 - :class:`SumoEngine` subclasses :class:`~narl_highway.engine.core.Engine`. Its
   constructor builds the same per-vehicle arrays (slot = departure index), the same

@@ -15,7 +15,7 @@ class EngineConfig:
     waiting_speed: float = WAITING_SPEED_THRESHOLD  # m/s
     gap_acceptance: float = 1.0  # s: a yielding vehicle enters only if priority foes arrive at least this long after it has cleared what yield_clearance names (SUMO jmTimegapMinor)
     yield_clearance: str = "link"  # what a yielding vehicle must clear before a priority foe arrives: 'crossing' (the crossing point) | 'link' (the whole link part it decides for, as SUMO's MSLink::blockedByFoe)
-    time_to_impatience: float = 0.0  # s stood still (speed < waiting_speed, without a break) after which a yielding vehicle is fully impatient, as SUMO's --time-to-impatience (SUMO's default and the SUMO backend's: 300); 0 (default) disables it: with it the light engine lets side roads through where SUMO holds them (README, 'Light engine vs SUMO')
+    time_to_impatience: float = 0.0  # s stood still (speed < waiting_speed, without a break) after which a yielding vehicle is fully impatient, as SUMO's --time-to-impatience (SUMO's default and the SUMO backend's: 300); 0 (default) disables it: with it the light engine lets side roads through where SUMO holds them (docs/fidelity.md)
     approach_horizon: float = 200.0  # m: vehicles farther from a link are not counted as approaching it (at 19 m/s: 10 s, more than a minor-road vehicle needs to clear two major streams)
     depart_speed: float = 0.0  # m/s at insertion (SUMO's default departSpeed=0)
     stop_line_margin: float = 0.3  # m: vehicles halt this far before a stop line

@@ -8,7 +8,7 @@ vehicles, junction decisions for those same vehicles, IDM, movement with lane
 transitions, and metric accumulation. There is no Python loop over vehicles and no
 all-pairs comparison.
 
-Simplifications against SUMO (documented in the README): no lane changing on an edge: a
+Simplifications against SUMO (docs/semantics.md): no lane changing on an edge: a
 vehicle picks, when it enters an edge, the lane with the most free space among those
 that connect to its next edge and lead on farthest along its route (up to
 ``strategic_lookahead`` m, :func:`.kernels.choose_lane`);

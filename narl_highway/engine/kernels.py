@@ -416,7 +416,7 @@ def junction_blocked(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exi
     its wait point and at the wait point to the rest (so it enters and waits inside, as
     in SUMO).
 
-    Rules (DESIGN.md section 3): a red signal, or yellow when it can still stop, halts it
+    Rules (docs/semantics.md): a red signal, or yellow when it can still stop, halts it
     at the line; a major green lets it go unless a foe inside the junction is a threat
     short of the crossing point (not a foe that has a major green too: SUMO's ``G`` does
     not wait for anything, so a plan that gives two foe streams ``G`` at once lets both

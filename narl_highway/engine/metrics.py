@@ -1,4 +1,4 @@
-"""Metrics: waiting per passage and the fair-accounting set (DESIGN.md section 3).
+"""Metrics: waiting per passage and the fair-accounting set (docs/semantics.md).
 
 Definitions (shared with the SUMO backend, which feeds the same recorder from SUMO's
 positions and speeds):

@@ -1,4 +1,4 @@
-"""The NARL reward (DESIGN.md section 2), per RV decision, vectorized.
+"""The NARL reward (docs/semantics.md), per RV decision, vectorized.
 
 ``R = R_local + R_conflict + alpha * R_neighbor`` with, for an RV deciding ``a``:
 
