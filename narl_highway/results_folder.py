@@ -15,8 +15,9 @@ from typing import Mapping
 
 from .fileio import atomic_write_text
 
-#: Bumped when the engine's rules change what a run measures (one CHANGELOG.md entry each): results made by an older
-#: revision are not resumed into a new table. 2: junction rules close to SUMO's (decisions
+#: Bumped when the engine's rules change what a run measures (one CHANGELOG.md entry
+#: each): results made by an older revision are not resumed into a new table.
+#: 2: junction rules close to SUMO's (decisions
 #: for several lines ahead, wait points inside junctions, strategic lane choice). 3: a
 #: yielding vehicle must clear the whole link part it decides for (SUMO blockedByFoe).
 #: 4: SUMO backend: a Stop sent twice no longer leaves a second hold behind the Go.
