@@ -74,8 +74,8 @@ def scenario_info(name: str = typer.Argument("colorado_springs", help="scenario 
 
 @scenario_app.command("plot")
 def scenario_plot(name: str = typer.Argument("colorado_springs"), out: Path = typer.Option(Path("map.png"), help="PNG file")):
-    """Draw the network with the controlled intersections marked and labelled."""
-    from .plots import plot_network
+    """Draw the network with the controlled intersections marked and numbered (numbers never overlap)."""
+    from .rendering.network_map import plot_network
 
     sc = _load(name)
     plot_network(sc, out)
@@ -200,31 +200,47 @@ def bench(
 @app.command()
 def render(
     scenario: str = typer.Argument("colorado_springs"),
-    controller: str = typer.Option("fcfs", help="signalized | unsignalized | always_go | fcfs | PATH to a checkpoint"),
-    out: Path = typer.Option(Path("rollout.mp4"), help=".mp4 or .gif"),
-    duration: float = typer.Option(60.0, help="simulated s"),
-    zoom: Optional[int] = typer.Option(None, help="zoom on this controlled intersection (index)"),
+    controller: str = typer.Option("fcfs", help="signalized | unsignalized | always_go | fcfs | PATH to a .pt checkpoint"),
+    out: Path = typer.Option(Path("rollout.mp4"), help=".mp4 or .gif (written to a temporary file, then renamed)"),
+    duration: float = typer.Option(60.0, help="simulated s shown in the video"),
+    speed: float = typer.Option(1.0, help="simulated s per s of video: 1 = real time, 2 = twice as fast; "
+                                          "the video lasts duration / speed s"),
+    fps: float = typer.Option(10.0, help="frames per s of video; frames between engine steps show positions "
+                                         "interpolated along the lanes (drawing only: the run is unchanged). "
+                                         "A GIF needs an fps that divides 100"),
+    start: float = typer.Option(0.0, help="simulated s run before the first frame (not drawn), e.g. to fill the roads"),
+    zoom: Optional[int] = typer.Option(None, help="zoom on this controlled intersection (index, see scenario info)"),
+    zoom_radius: float = typer.Option(60.0, help="m shown around the zoomed intersection"),
+    size: str = typer.Option("720x720", help="frame size WIDTHxHEIGHT in px"),
     seed: int = 0,
 ):
-    """Write a video of a rollout (every simulation sub-step is a frame: true speed)."""
-    from .rendering.video import render_rollout
+    """Write a video of a rollout at true speed: it lasts duration / speed s and shows start .. start + duration s."""
+    from .rendering.video import check_output, render_rollout
 
+    try:
+        w, h = (int(x) for x in size.lower().split("x"))
+    except ValueError:
+        _fail(f"--size takes WIDTHxHEIGHT in px such as 720x720, got {size!r}")
+    if not (64 <= w <= 4096 and 64 <= h <= 4096):
+        _fail(f"--size must be between 64 and 4096 px each way, got {size!r}")
     ctrl = controller
     env_config = None
-    if Path(controller).suffix == ".pt":
-        from .agents.evaluate import PolicyController
-
-        if not Path(controller).exists():
-            _fail(f"checkpoint not found: {controller}")
-        ctrl = PolicyController(controller)
-        obs_type = ctrl.metadata.get("obs_type", "NARL")
-        env_config = {"observation": {"type": obs_type}}
     try:
-        r = render_rollout(sc_name(scenario), ctrl, out, duration=duration, zoom_intersection=zoom, seed=seed,
-                           env_config=env_config)
+        check_output(out)  # before any work: an unwritable path must not cost a whole render
+        name = sc_name(scenario)
+        if Path(controller).suffix == ".pt":
+            from .agents.evaluate import PolicyController
+
+            if not Path(controller).is_file():
+                _fail(f"checkpoint not found: {controller}")
+            ctrl = PolicyController(controller)
+            env_config = {"observation": {"type": ctrl.metadata.get("obs_type", "NARL")}}
+        r = render_rollout(name, ctrl, out, duration=duration, fps=fps, speed=speed, start=start, zoom_intersection=zoom,
+                           zoom_radius=zoom_radius, seed=seed, size=(w, h), env_config=env_config)
     except (ValueError, FileNotFoundError) as exc:
         _fail(str(exc))
-    console.print(f"wrote {r['path']}: {r['frames']} frames at {r['fps']:g} fps; rendered {r['fps_achieved']:.1f} frames/s")
+    console.print(f"wrote {r['path']}: {r['frames']} frames at {r['fps']:g} fps = {r['video_s']:g} s of video for "
+                  f"{duration:g} simulated s ({r['speed']:g}x real time); rendered {r['fps_achieved']:.1f} frames/s")
 
 
 def sc_name(name: str) -> str:

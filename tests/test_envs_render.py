@@ -90,14 +90,14 @@ def test_render_rollout_writes_a_video(cross, tmp_path, suffix, controller):
     out = tmp_path / f"roll{suffix}"
     res = render_rollout(cross, controller, out, duration=12.0, zoom_intersection=0 if suffix == ".gif" else None,
                          progress=False, size=(160, 160))
-    assert res["frames"] == 13  # the initial state + one per 1 s sub-step
-    assert res["fps_achieved"] > 0 and res["fps"] == 1.0
+    assert res["frames"] == 120  # 12 s at 10 fps, real time (frames between steps interpolated)
+    assert res["fps_achieved"] > 0 and res["fps"] == 10.0
     assert out.exists() and out.stat().st_size > 0
     if suffix == ".gif":
         frames = iio.mimread(out)
     else:  # the ffmpeg reader reports len() = inf: iterate instead of list()
         frames = [f for f in iio.get_reader(str(out), format="FFMPEG")]
-    assert len(frames) == 13
+    assert len(frames) == 120
     _not_blank(np.asarray(frames[-1])[..., :3])
     with pytest.raises(ValueError, match=".mp4 or .gif"):
         render_rollout(cross, "fcfs", tmp_path / "x.avi", duration=5.0, progress=False)

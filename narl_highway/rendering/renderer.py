@@ -12,11 +12,19 @@ frames with the ``dummy`` driver): everything is drawn on an off-screen
   with a red brake mark. In ``rv`` mode an RV under a Stop command has a red ring, under
   Go a green ring. When the view is zoomed in enough (>= 3 px/m, or
   ``vehicle_graphics="highway_env"``), vehicles are drawn by highway-env's
-  ``VehicleGraphics`` (rotated boxes with headlights), else as dots.
+  ``VehicleGraphics`` (rotated boxes with headlights), else as outlined dots of at least
+  :data:`MIN_DOT_RADIUS` px (a car is under 2 px long at network scale).
+- Network view: controlled intersections ringed and numbered; the numbers are placed
+  by :func:`.labels.place_labels` so that none overlaps another or a ring.
 - Signals (signalized mode): a coloured mark per junction link at its stop line
   (red / yellow / green, light green for permissive green).
-- Overlay: simulated time, junction mode, vehicle counts, the mean waiting per passage
-  so far and the mean accumulated waiting of the vehicles queued now.
+- Overlay (HUD): simulated time, junction mode, vehicle counts, the mean waiting per
+  passage so far and the mean accumulated waiting of the vehicles queued now, with a
+  legend, in a band across the top of the frame; the map is fitted below it, so the HUD
+  never covers the network.
+
+:meth:`NetworkRenderer.render` draws the engine now; :meth:`NetworkRenderer.draw` draws a
+:class:`.interpolation.Frame` (vehicle poses between steps, see :mod:`.interpolation`).
 
 SUMO coordinates have y up; highway-env's surface has y down: the renderer draws
 ``(x, -y)`` with headings negated.
@@ -28,6 +36,8 @@ import os
 import numpy as np
 
 from .geometry import LaneGeometry
+from .interpolation import Frame, Interpolator, Snapshot
+from .labels import marker_boxes, place_labels
 
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 
@@ -41,6 +51,9 @@ TEXT = (20, 20, 20)
 SIGNAL_COLORS = {0: (220, 30, 30), 1: (240, 200, 0), 2: (120, 230, 120), 3: (0, 170, 0), 4: (200, 60, 200)}
 STOP_RING = (220, 0, 0)
 GO_RING = (0, 170, 0)
+HUD_BACKGROUND = (250, 250, 247)
+MARKER = (60, 40, 120)
+MIN_DOT_RADIUS = 3  # px: vehicles stay visible at network scale
 
 
 class _Sprite:
@@ -77,6 +90,12 @@ class NetworkRenderer:
         self.overlay = overlay
         self.zone_length = float(zone_length)
         self.geo = LaneGeometry(graph)
+        self.interpolator = Interpolator(graph, self.geo)
+        self._font = pygame.font.Font(None, max(14, int(self.H / 36)))
+        self._small = pygame.font.Font(None, max(12, int(self.H / 48)))
+        # the HUD band: four lines of text (three of figures, one legend) across the top
+        self.band = 4 * self._font.get_linesize() + 8 if overlay else 0
+        map_h = self.H - self.band
         self.focus = None
         if view == "intersection":
             if inter.n == 0:
@@ -84,30 +103,33 @@ class NetworkRenderer:
             self.focus = self._resolve_intersection(intersection)
             cx, cy = graph.junction_xy[inter.junction[self.focus]]
             half_w = half_h = float(zoom_radius)
-            if self.W > self.H:
-                half_w *= self.W / self.H
+            if self.W > map_h:
+                half_w *= self.W / map_h
             else:
-                half_h *= self.H / self.W
+                half_h *= map_h / self.W
         else:
             pts = graph.shape_xy
             lo, hi = pts.min(axis=0), pts.max(axis=0)
             cx, cy = (lo + hi) / 2
             span = np.maximum(hi - lo, 1.0) * 1.04 + 10.0
             half_w, half_h = span[0] / 2, span[1] / 2
-        self.scale = min(self.W / (2 * half_w), self.H / (2 * half_h))  # px per m
+        self.scale = min(self.W / (2 * half_w), map_h / (2 * half_h))  # px per m
         self.center = np.array([cx, cy], float)
+        self._center_px = np.array([self.W / 2, self.band + map_h / 2])
         if vehicle_graphics == "auto":
             vehicle_graphics = "highway_env" if self.scale >= 3.0 else "simple"
         self.vehicle_graphics = vehicle_graphics
         self.surface = WorldSurface((self.W, self.H), 0, pygame.Surface((self.W, self.H)))
         self.surface.scaling = self.scale
-        self.surface.origin = np.array([cx - self.W / (2 * self.scale), -cy - self.H / (2 * self.scale)])
-        self._font = pygame.font.Font(None, max(14, int(self.H / 40)))
-        self._small = pygame.font.Font(None, max(12, int(self.H / 55)))
+        # highway-env draws world (x, -y) at ((x - origin_x) * scale, (-y - origin_y) * scale)
+        self.surface.origin = np.array([cx - self._center_px[0] / self.scale, -cy - self._center_px[1] / self.scale])
+        self.label_boxes: list = []  # network view: the placed label boxes (px), None where dropped
+        self.labels_dropped = 0  # labels that fit nowhere (said on the HUD)
+        self._labels = None  # network view: the intersection numbers, drawn over the vehicles
         self._background = self._draw_background()
         self._signal_geometry()
         self._sprites: list[_Sprite] = []
-        self._mw_cache = (-1, float("nan"), 0)
+        self._last_snapshot: Snapshot | None = None
 
     # ------------------------------------------------------------------------------------
     def _resolve_intersection(self, value) -> int:
@@ -126,8 +148,8 @@ class NetworkRenderer:
 
     def to_px(self, xy: np.ndarray) -> np.ndarray:
         xy = np.asarray(xy, float).reshape(-1, 2)
-        px = (xy[:, 0] - self.center[0]) * self.scale + self.W / 2
-        py = self.H / 2 - (xy[:, 1] - self.center[1]) * self.scale
+        px = (xy[:, 0] - self.center[0]) * self.scale + self._center_px[0]
+        py = self._center_px[1] - (xy[:, 1] - self.center[1]) * self.scale
         return np.column_stack([px, py])
 
     def _draw_background(self):
@@ -156,12 +178,44 @@ class NetworkRenderer:
                 xy, _ = self.geo.point(np.full(len(s), lane), s)
                 pg.draw.lines(bg, ZONE, False, self.to_px(xy).tolist(), zw)
         if self.view == "network" and self.inter.n:
-            for i, j in enumerate(self.inter.junction.tolist()):
-                p = self.to_px(g.junction_xy[j])[0]
-                pg.draw.circle(bg, (60, 40, 120), p.tolist(), max(3, int(self.H / 120)), 1)
-                label = self._small.render(str(i), True, (60, 40, 120))
-                bg.blit(label, (p[0] + 5, p[1] - 5))
+            self._draw_intersection_labels(bg)
         return bg
+
+    def _draw_intersection_labels(self, bg) -> None:
+        """Ring every controlled intersection (on ``bg``) and number it on a layer drawn over the vehicles.
+
+        The numbers never overlap each other or a ring (see :mod:`.labels`) and prefer spots
+        off the roads, where they hide no vehicle.
+        """
+        pg = self._pg
+        anchors = self.to_px(self.graph.junction_xy[self.inter.junction])
+        r = max(4, int(self.H / 110))
+        for p in anchors.tolist():
+            pg.draw.circle(bg, MARKER, p, r, 2)
+        road = pg.surfarray.array3d(bg).transpose(1, 0, 2)  # (H, W, 3): anything not background is road or marker
+        road = np.any(road != np.array(BACKGROUND, np.uint8), axis=2)
+
+        def covered(box):
+            x0, y0, x1, y1 = (int(round(v)) for v in box)
+            return float(road[max(y0, 0):y1, max(x0, 0):x1].mean()) if x1 > x0 and y1 > y0 else 0.0
+
+        texts = [self._small.render(str(i), True, MARKER) for i in range(self.inter.n)]
+        sizes = [(t.get_width() + 4, t.get_height() + 2) for t in texts]
+        placed = place_labels(anchors, sizes, bounds=(2, self.band + 2, self.W - 2, self.H - 2),
+                              obstacles=marker_boxes(anchors, r + 1), gap=r + 2, cost=covered)
+        self.label_boxes = placed.boxes
+        self.labels_dropped = len(placed.dropped)
+        layer = pg.Surface((self.W, self.H), pg.SRCALPHA)
+        for i, box in enumerate(placed.boxes):
+            if box is None:
+                continue
+            x0, y0, x1, y1 = box
+            if placed.leader[i]:
+                near = np.clip(anchors[i], [x0, y0], [x1, y1])
+                pg.draw.line(bg, MARKER, anchors[i].tolist(), near.tolist(), 1)
+            pg.draw.rect(layer, (255, 255, 255, 170), (int(x0), int(y0), int(x1 - x0), int(y1 - y0)))
+            layer.blit(texts[i], (int(x0) + 2, int(y0) + 1))
+        self._labels = layer
 
     def _signal_geometry(self) -> None:
         g = self.graph
@@ -195,12 +249,26 @@ class NetworkRenderer:
 
     # ------------------------------------------------------------------------------------
     def render(self, engine) -> np.ndarray:
+        """The engine's state now (reads it only)."""
+        snap = Snapshot.of(engine)
+        last = self._last_snapshot
+        if last is not None and snap.step_index == last.step_index + 1:
+            self.interpolator.step(last, snap)  # learns the lanes vehicles came by (drawing state only)
+        if last is None or snap.step_index != last.step_index:
+            self._last_snapshot = snap
+        return self.draw(self.interpolator.keyframe(snap))
+
+    def draw(self, frame: Frame, note: str = "") -> np.ndarray:
+        """An RGB frame (H x W x 3 uint8) of ``frame``; ``note`` goes on the HUD's first line."""
         pg = self._pg
         surf = self.surface
         surf.blit(self._background, (0, 0))
-        self._draw_vehicles(engine)
-        if engine.config.junction_mode == "signal" and len(self._sig_links):
-            states = engine.signal_states()[self._sig_links].tolist()
+        self._draw_vehicles(frame)
+        if self._labels is not None:
+            surf.blit(self._labels, (0, 0))
+        snap = frame.hud
+        if snap.signals is not None and len(self._sig_links):
+            states = snap.signals[self._sig_links].tolist()
             if self.scale >= 3.0:  # bars across the lane at the stop line, one per link
                 for a, b, s in zip(self._sig_a.tolist(), self._sig_b.tolist(), states):
                     c = SIGNAL_COLORS.get(s)
@@ -212,29 +280,24 @@ class NetworkRenderer:
                     if c is not None:
                         pg.draw.circle(surf, c, (x, y), 2)
         if self.overlay:
-            self._draw_overlay(engine)
+            self._draw_overlay(frame, note)
         arr = pg.surfarray.array3d(surf)
         return np.ascontiguousarray(arr.transpose(1, 0, 2))
 
-    def _draw_vehicles(self, engine) -> None:
+    def _draw_vehicles(self, frame: Frame) -> None:
         pg = self._pg
-        act = engine.active
-        if len(act) == 0:
+        if len(frame.xy) == 0:
             return
-        xy, heading = self.geo.vehicles(engine.lane[act], engine.pos[act], engine.length[act])
-        px = self.to_px(xy)
-        vis = (px[:, 0] > -20) & (px[:, 0] < self.W + 20) & (px[:, 1] > -20) & (px[:, 1] < self.H + 20)
-        act, xy, heading, px = act[vis], xy[vis], heading[vis], px[vis]
-        rv = engine.is_rv[act]
-        stopped = engine.speed[act] < engine.config.waiting_speed
-        cmd = engine.rv_cmd[act] if engine.config.junction_mode == "rv" else np.full(len(act), -1)
+        px = self.to_px(frame.xy)
+        vis = ((px[:, 0] > -20) & (px[:, 0] < self.W + 20) & (px[:, 1] > self.band - 20) & (px[:, 1] < self.H + 20))
+        xy, heading, px = frame.xy[vis], frame.heading[vis], px[vis]
+        rv, stopped, cmd, lengths = frame.is_rv[vis], frame.stopped[vis], frame.cmd[vis], frame.length[vis]
         if self.vehicle_graphics == "highway_env":
             from highway_env.vehicle.graphics import VehicleGraphics
 
-            while len(self._sprites) < len(act):
+            while len(self._sprites) < len(xy):
                 self._sprites.append(_Sprite())
-            lengths = engine.length[act]
-            for k in range(len(act)):
+            for k in range(len(xy)):
                 s = self._sprites[k]
                 s.position = np.array([xy[k, 0], -xy[k, 1]])
                 s.heading = -float(heading[k])
@@ -249,7 +312,7 @@ class NetworkRenderer:
             for k in np.flatnonzero(cmd >= 0).tolist():
                 pg.draw.circle(self.surface, STOP_RING if cmd[k] == 0 else GO_RING, px[k].tolist(), ring, 2)
         else:
-            r = max(2, int(round(1.6 * self.scale)))
+            r = max(MIN_DOT_RADIUS, int(round(1.6 * self.scale)))
             for k, (x, y) in enumerate(px.tolist()):
                 base = RV_COLOR if rv[k] else HV_COLOR
                 if stopped[k]:
@@ -257,50 +320,48 @@ class NetworkRenderer:
                     pg.draw.circle(self.surface, (230, 0, 0), (x, y), r, 1)
                 else:
                     pg.draw.circle(self.surface, base, (x, y), r)
+                    pg.draw.circle(self.surface, _darken(base, 0.4), (x, y), r, 1)  # an outline: visible on grey roads
                 if cmd[k] >= 0:
                     pg.draw.circle(self.surface, STOP_RING if cmd[k] == 0 else GO_RING, (x, y), r + 2, 1)
 
-    def _mean_waiting(self, engine) -> tuple[float, int]:
-        if self._mw_cache[0] != engine.step_index:
-            w = engine.metrics.passages()["waiting"]
-            self._mw_cache = (engine.step_index, float(w.mean()) if len(w) else float("nan"), int(len(w)))
-        return self._mw_cache[1], self._mw_cache[2]
-
-    def _draw_overlay(self, engine) -> None:
+    def _draw_overlay(self, frame: Frame, note: str = "") -> None:
         pg = self._pg
-        act = engine.active
-        n_rv = int(engine.is_rv[act].sum())
-        n_stop = int((engine.speed[act] < engine.config.waiting_speed).sum())
-        mw, n_pass = self._mean_waiting(engine)
-        s = engine.step_index - 1
-        qw = engine.metrics.queue_wait_mean[s] if 0 <= s < len(engine.metrics.queue_wait_mean) else float("nan")
-        mode = {"signal": "signalized", "priority": "unsignalized", "rv": "RV control"}[engine.config.junction_mode]
-        lines = [
-            f"t = {engine.time:7.1f} s   {mode}",
-            f"vehicles {len(act)}  RVs {n_rv}  stopped {n_stop}",
-            f"mean waiting {mw:5.2f} s/passage ({n_pass})" if np.isfinite(mw) else "mean waiting  -  (no passage yet)",
-            f"queued now: {qw:5.1f} s waited on average" if np.isfinite(qw) else "queued now: none",
-        ]
+        snap = frame.hud
+        n_rv = int(frame.is_rv.sum())
+        n_stop = int(frame.stopped.sum())
+        mw, n_pass, qw = snap.mean_waiting, snap.passages, snap.queue_waiting
+        mode = {"signal": "signalized", "priority": "unsignalized", "rv": "RV control"}[snap.junction_mode]
+        first = f"t = {frame.time:7.1f} s   {mode}" + (f"   {note}" if note else "")
+        second = f"vehicles {len(frame.xy)}  RVs {n_rv}  stopped {n_stop}"
         if self.focus is not None:
-            lines.insert(1, f"intersection {self.focus}: {self.inter.ids[self.focus][:28]}")
-        texts = [self._font.render(t, True, TEXT) for t in lines]
-        w = max(t.get_width() for t in texts) + 12
-        h = sum(t.get_height() for t in texts) + 12 + self._small.get_height() + 4
-        box = pg.Surface((w, h), pg.SRCALPHA)
-        box.fill((255, 255, 255, 200))
-        self.surface.blit(box, (6, 6))
-        y = 12
-        for t in texts:
-            self.surface.blit(t, (12, y))
-            y += t.get_height()
-        x = 12
-        for label, c in (("HV", HV_COLOR), ("RV", RV_COLOR), ("stopped", _darken(HV_COLOR))):
-            pg.draw.rect(self.surface, c, (x, y + 3, 10, 10))
-            if label == "stopped":
-                pg.draw.rect(self.surface, (230, 0, 0), (x, y + 3, 10, 10), 1)
+            second += f"   intersection {self.focus}: {self.inter.ids[self.focus][:28]}"
+        third = (f"mean waiting {mw:5.2f} s/passage ({n_pass})" if np.isfinite(mw) else "mean waiting  -  (no passage yet)")
+        third += f"   queued now: {qw:4.1f} s waited" if np.isfinite(qw) else "   queued now: none"
+        pg.draw.rect(self.surface, HUD_BACKGROUND, (0, 0, self.W, self.band))
+        pg.draw.line(self.surface, (170, 170, 170), (0, self.band - 1), (self.W, self.band - 1), 1)
+        y = 4
+        for t in (first, second, third):
+            self.surface.blit(self._font.render(t, True, TEXT), (8, y))
+            y += self._font.get_linesize()
+        x = 8
+        items = [("HV", HV_COLOR), ("RV", RV_COLOR), ("stopped", _darken(HV_COLOR))]
+        if snap.junction_mode == "rv":
+            items += [("Stop", STOP_RING), ("Go", GO_RING)]
+        box = max(8, self._small.get_height() - 4)
+        for label, c in items:
+            if label in ("Stop", "Go"):
+                pg.draw.circle(self.surface, c, (x + box // 2, y + 2 + box // 2), box // 2, 2)
+            else:
+                pg.draw.rect(self.surface, c, (x, y + 2, box, box))
+                if label == "stopped":
+                    pg.draw.rect(self.surface, (230, 0, 0), (x, y + 2, box, box), 1)
             t = self._small.render(label, True, TEXT)
-            self.surface.blit(t, (x + 13, y + 2))
-            x += 13 + t.get_width() + 10
+            self.surface.blit(t, (x + box + 3, y + 1))
+            x += box + 3 + t.get_width() + 10
+        if self.view == "network" and self.inter.n:
+            more = f", {self.labels_dropped} unnumbered (no room)" if self.labels_dropped else ""
+            t = self._small.render(f"(n) controlled intersection n{more}", True, MARKER)
+            self.surface.blit(t, (x + 6, y + 1))
 
     def close(self) -> None:
         self._sprites.clear()
