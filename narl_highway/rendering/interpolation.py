@@ -91,6 +91,7 @@ class Frame:
     time: float
     ids: np.ndarray  # vehicle slots
     xy: np.ndarray  # (n, 2) vehicle centres, m
+    lane: np.ndarray  # the lane of each centre
     heading: np.ndarray  # rad, counter-clockwise from east
     length: np.ndarray
     is_rv: np.ndarray
@@ -157,7 +158,7 @@ class StepTracks:
             xy, heading = np.zeros((0, 2)), np.zeros(0)
         if f < 0.5 and len(self.snap_rows):
             xy[self.snap_rows], heading[self.snap_rows] = self.snap_pose
-        return Frame(time=self.before.time + f * (self.after.time - self.before.time), ids=self.ids, xy=xy,
+        return Frame(time=self.before.time + f * (self.after.time - self.before.time), ids=self.ids, xy=xy, lane=lane,
                      heading=heading, length=self.length, is_rv=self.is_rv, stopped=self.stopped, cmd=self.cmd,
                      hud=self.before)
 
