@@ -240,7 +240,7 @@ def render(
     except (ValueError, FileNotFoundError) as exc:
         _fail(str(exc))
     console.print(f"wrote {r['path']}: {r['frames']} frames at {r['fps']:g} fps = {r['video_s']:g} s of video for "
-                  f"{duration:g} simulated s ({r['speed']:g}x real time); rendered {r['fps_achieved']:.1f} frames/s")
+                  f"{duration:g} simulated s ({r['speed']:g}x real time), made in {r['wall_s']:.0f} s")
 
 
 def sc_name(name: str) -> str:

@@ -129,6 +129,7 @@ class NetworkRenderer:
         self._background = self._draw_background()
         self._signal_geometry()
         self._sprites: list[_Sprite] = []
+        self._fitted: dict = {}
         self._last_snapshot: Snapshot | None = None
 
     # ------------------------------------------------------------------------------------
@@ -341,7 +342,7 @@ class NetworkRenderer:
         pg.draw.line(self.surface, (170, 170, 170), (0, self.band - 1), (self.W, self.band - 1), 1)
         y = 4
         for t in (first, second, third):
-            self.surface.blit(self._font.render(t, True, TEXT), (8, y))
+            self.surface.blit(self._fit(t, self.W - 16), (8, y))
             y += self._font.get_linesize()
         x = 8
         items = [("HV", HV_COLOR), ("RV", RV_COLOR), ("stopped", _darken(HV_COLOR))]
@@ -362,6 +363,19 @@ class NetworkRenderer:
             more = f", {self.labels_dropped} unnumbered (no room)" if self.labels_dropped else ""
             t = self._small.render(f"(n) controlled intersection n{more}", True, MARKER)
             self.surface.blit(t, (x + 6, y + 1))
+
+    def _fit(self, text: str, width: int):
+        """``text`` rendered, cut short (with '...') to ``width`` px: a long junction id must not run off the frame."""
+        key = (text, width)
+        if key not in self._fitted:
+            if len(self._fitted) > 64:  # the HUD's lines change once per simulated step
+                self._fitted.clear()
+            out = self._font.render(text, True, TEXT)
+            while out.get_width() > width and len(text) > 4:
+                text = text[:-4].rstrip() + "..."
+                out = self._font.render(text, True, TEXT)
+            self._fitted[key] = out
+        return self._fitted[key]
 
     def close(self) -> None:
         self._sprites.clear()

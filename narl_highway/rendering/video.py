@@ -170,6 +170,9 @@ def render_rollout(scenario, controller="fcfs", out_path="rollout.mp4", duration
                                         dir=out_path.parent)
         os.close(fd)
         tmp = Path(tmp_name)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it private; the video gets the usual permissions
         writer = _writer(tmp, fps)
         if progress:
             from tqdm.auto import tqdm
