@@ -306,7 +306,8 @@ def _render(tmp_path, *extra):
 
 def _clean_error(r, *words):
     assert r.exit_code == 2, r.output
-    assert "error:" in r.output and "Traceback" not in r.output and r.exception is None or isinstance(r.exception, SystemExit)
+    assert "error:" in r.output and "Traceback" not in r.output
+    assert r.exception is None or isinstance(r.exception, SystemExit)  # no exception escaped the command
     text = " ".join(r.output.split())  # rich wraps long lines
     for w in words:
         assert w in text, (w, r.output)

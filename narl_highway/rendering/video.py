@@ -177,7 +177,7 @@ def render_rollout(scenario, controller="fcfs", out_path="rollout.mp4", duration
         if progress:
             from tqdm.auto import tqdm
 
-            bar = tqdm(total=n_frames, unit="frame", desc=f"render {out_path.name}", leave=True)
+            bar = tqdm(total=total, unit="sim s", desc=f"render {out_path.name}", leave=True)  # the undrawn start too
         note = "real time" if speed == 1 else f"{speed:g}x real time"
         t0 = time.perf_counter()
         obs, info = env.reset(seed=int(seed))
@@ -211,8 +211,8 @@ def render_rollout(scenario, controller="fcfs", out_path="rollout.mp4", duration
                     break
                 writer.append_data(renderer.draw(tracks.frame(min(max(u - step, 0.0), 1.0 - 1e-12)), note=note))
                 frames += 1
-                if bar is not None:
-                    bar.update(1)
+            if bar is not None:
+                bar.update(after.time - before.time)
             before = after
             step += 1
         if frames != n_frames:
