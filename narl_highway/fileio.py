@@ -9,12 +9,22 @@ from pathlib import Path
 from typing import Iterable, Sequence
 
 
+def ordinary_mode() -> int:
+    """The permissions a plain ``open`` would give a new file (0666 less the umask):
+    ``mkstemp`` makes its files private (0600), which a finished output must not keep."""
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
-    """Write ``data`` to a temporary file beside ``path``, then rename it into place."""
+    """Write ``data`` to a temporary file beside ``path``, then rename it into place
+    (with the permissions an ordinary write would give it)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", suffix=".tmp", dir=path.parent)
     try:
+        os.fchmod(fd, ordinary_mode())
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()

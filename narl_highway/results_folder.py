@@ -27,7 +27,8 @@ from .fileio import atomic_write_text
 #: 5: an RV held inside a small uncontrolled junction of its zone is still asked.
 #: 6: lane choice follows every connection (lanes that fork) and looks 300 m ahead.
 #: 7: two foe links with a major green at once do not hold each other (SUMO's G).
-ENGINE_REVISION = 7
+#: 8: vehicles leaving a junction follow their merge leaders (no more overlaps on merges).
+ENGINE_REVISION = 8
 
 
 def checkpoint_digests(checkpoints: Mapping[str, str]) -> dict[str, str]:

@@ -98,10 +98,10 @@ def junction_entry_times(eng) -> np.ndarray:
 
 def merge_net(tmp: Path, kind: str, speed: float = 13.89) -> Path:
     """Two streams onto one lane. ``"parallel"``: a 2-lane road ``ab`` (500 m), 2-lane
-    ``bc`` (350 m), then the 1-lane ``cd`` that only ``bc_0`` connects to: vehicles use both
-    lanes of ``ab`` (both lead on for the whole strategic look-ahead) and all take ``bc_0``
-    at junction b (``bc_1`` does not lead on), over parallel links that are not foes, so
-    only the engine's merge leaders order them. ``"y"``: the 1-lane
+    ``bc`` (350 m), then the 1-lane ``cd`` that only one lane of ``bc`` connects to (netconvert
+    keeps the left one): vehicles use both lanes of ``ab`` (both lead on for the whole
+    strategic look-ahead) and all take that lane at junction b (the other does not lead
+    on), over parallel links that are not foes, so only the engine's merge leaders order them. ``"y"``: the 1-lane
     ``ab`` and ``db`` joining into the 1-lane ``bc`` at a priority junction."""
     if kind == "parallel":
         nodes = {"a": (0, 0), "b": (500, 0), "c": (850, 0), "d": (1200, 0)}

@@ -293,3 +293,19 @@ def test_validate_counts_runs_finished_before_apart_from_failures(tmp_path, monk
     r = invoke(*cmd)  # the light run is kept, the SUMO run is retried and fails again
     assert r.exit_code == 2 and "1 runs made now (1 finished before), 1 failed now" in r.output, r.output
     assert math.isfinite(cc.read_rows(tmp_path / "v" / "results.csv")[0]["mean_waiting"])
+
+
+def test_atomically_written_files_get_ordinary_permissions(tmp_path):
+    # mkstemp makes its temporary file 0600; a results table or demand.csv must come out
+    # as a plain open() would make it (0666 less the umask)
+    import os
+    import stat
+
+    from narl_highway.fileio import atomic_write_text
+
+    old = os.umask(0o022)
+    try:
+        p = atomic_write_text(tmp_path / "out.csv", "a,b\n")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(p.stat().st_mode) == 0o644

@@ -332,7 +332,6 @@ class Engine:
         # junction decisions: one that must halt short of a lane does not enter it first)
         v0 = g.lane_speed[lane] * self.speed_factor[act]
         a_merge = np.full(len(act), _INF)  # the hardest IDM response to a merge leader
-        v_safe = self._safe_speed(act, gap, lead_v)
         hard_gap = gap.copy()  # what a vehicle may not move past in this step
         x_row, x_col = np.nonzero(exits >= 0)
         q_row = np.r_[ii, fi[x_row]]
@@ -352,7 +351,6 @@ class Engine:
             a_entry = idm_acceleration(v[r], v0[r], m_gap[led], v[r] - m_lead[led], self.accel[mv], self.decel[mv],
                                        self.tau[mv], self.delta[mv], self.min_gap[mv])
             np.minimum.at(a_merge, r, a_entry)
-            np.minimum.at(v_safe, r, self._safe_speed(mv, m_gap[led], m_lead[led]))
             # a merge leader is braked for within the emergency deceleration: where even that
             # is not enough, the vehicle leaving the junction does not fit (a merge-overlap
             # event, counted by _transitions)
@@ -367,7 +365,6 @@ class Engine:
                              self.delta[act], self.min_gap[act])
         a = np.maximum(np.minimum(a, a_merge), -self.emergency[act])
         v_new = np.maximum(v + a * dt, 0.0)
-        v_new = np.minimum(v_new, np.maximum(v_safe, v - self.emergency[act] * dt))
         # never pass through the leader, never overshoot a line it must halt at
         v_new = np.minimum(v_new, np.maximum(hard_gap, 0.0) / dt)
         v_new = np.minimum(v_new, np.maximum(stop_dist - c.stop_line_margin, 0.0) / dt)
@@ -375,15 +372,6 @@ class Engine:
         self.pos[act] = pos + v_new * dt
         self.stand_time[act] = np.where(v_new < c.waiting_speed, self.stand_time[act] + dt, 0.0)
         self._transitions(act)
-
-    def _safe_speed(self, veh: np.ndarray, gap: np.ndarray, lead_v: np.ndarray) -> np.ndarray:
-        """Krauss's safe speed, as SUMO's followers keep: the fastest from which ``veh`` can
-        still stop behind its leader, should the leader brake at the emergency limit, by
-        braking no harder than that itself. IDM alone closes in too fast on a slow leader
-        found late, and its next step would then need more than the emergency limit."""
-        b, dt = self.emergency[veh], self.dt
-        room = np.maximum(gap, 0.0) + lead_v * lead_v / (2.0 * b)
-        return -b * dt + np.sqrt((b * dt) ** 2 + 2.0 * b * room)
 
     def _junction_blocked(self, act, veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exit_to, app_veh,
                           app_link, app_dist, lane_rear, lane_rear_speed):

@@ -43,6 +43,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..fileio import ordinary_mode
+
 BASELINES = {"signalized": "signalized", "unsignalized": "unsignalized"}
 RULE_CONTROLLERS = ("always_go", "fcfs")
 DEFAULT_FPS = 10.0
@@ -170,9 +172,7 @@ def render_rollout(scenario, controller="fcfs", out_path="rollout.mp4", duration
                                         dir=out_path.parent)
         os.close(fd)
         tmp = Path(tmp_name)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it private; the video gets the usual permissions
+        os.chmod(tmp, ordinary_mode())  # mkstemp makes it private; the video gets the usual permissions
         writer = _writer(tmp, fps)
         if progress:
             from tqdm.auto import tqdm
