@@ -219,7 +219,7 @@ def test_csv_round_trip_keeps_keys_and_numbers(tmp_path):
     row["mean_waiting"] = math.nan
     cc.write_rows(tmp_path / "r.csv", [row])
     back = cc.read_rows(tmp_path / "r.csv")[0]
-    assert cc._row_key(back) == args.key("fcfs", 0.5, 0, "sumo")
+    assert cc.row_key(back) == args.key("fcfs", 0.5, 0, "sumo")
     assert math.isnan(back["mean_waiting"]) and back["passages"] == row["passages"]
 
 
@@ -298,3 +298,18 @@ def test_disjoint_set_pairs_enumerate_or_draw_the_same_every_call():
     assert drawn == cc.disjoint_set_pairs(10, 3, max_pairs=7) and len(drawn) == 7
     for a, b in every + drawn:
         assert len(a) == len(b) == 3 and not set(a) & set(b) and list(a) == sorted(a)
+
+
+def test_controller_pairs_with_the_same_difference_in_every_seed_is_ordered():
+    # a zero-width interval (scipy warns of precision loss there): ordered, half-width 0
+    args = cc.resolve_args(quick=True, seeds=(0, 1, 2), scales=(1.0,), controllers=("hv_signalized", "fcfs"))
+    rows = []
+    for c, base in (("hv_signalized", 20.0), ("fcfs", 19.0)):
+        for b in ("light", "sumo"):
+            for seed in args.seeds:
+                row = dict(zip(cc.KEY_COLUMNS, args.key(c, 1.0, seed, b)))
+                row.update(status="ok", mean_waiting=base + seed)
+                rows.append(row)
+    (p,) = cc.controller_pairs(rows, args)[1.0]
+    for b in ("light", "sumo"):
+        assert p[b] == {"n": 3, "mean": 1.0, "half": 0.0, "order": ">"}

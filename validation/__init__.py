@@ -5,5 +5,7 @@ Modules: :mod:`.isolation` (spawned-process runner), :mod:`.sumo_runtime` (findi
 its command line), :mod:`.replay` (replaying a departure list), :mod:`.bench_sumo`
 (Colorado stepping benchmark), :mod:`.sumo_backend` (:class:`~.sumo_backend.SumoEngine`,
 the engine's interface on libsumo), :mod:`.bench_sumo_backend` (its stepping speed
-against a plain replay). Nothing here imports libsumo at package import time.
+against a plain replay), and ``narl validate``: :mod:`.crosscheck` runs :mod:`.sweep` (its
+settings, runs and results CSV), :mod:`.agreement` (the statistics) and :mod:`.report`
+(report.md and plots). Nothing here imports libsumo at package import time.
 """

@@ -1,0 +1,385 @@
+"""The runs of ``narl validate``: its settings, one run, the run loop and the results CSV.
+
+A *point* is ``(controller, scale, seed, backend)``; :class:`ValidateArgs` lists the
+requested ones and gives each its row key (the point plus the settings its numbers
+depend on: scenario, duration, measurement window, RV rate, checkpoint path), so
+different settings can share a results folder without mixing. :func:`run_point` makes
+one run (module-level, so that it runs in a spawned process for SUMO);
+:func:`run_missing` runs the requested points that have no ok row and rewrites the CSV
+after every run. Statistics are in :mod:`.agreement`, the report in :mod:`.report`.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from narl_highway.fileio import atomic_write_csv, read_csv
+
+__all__ = ["ValidateArgs", "QUICK", "FULL", "RULE_CONTROLLERS", "HV_ONLY", "BACKENDS", "KEY_COLUMNS",
+           "METRIC_COLUMNS", "COLUMNS", "resolve_args", "preflight", "run_point", "run_missing", "missing_points",
+           "label", "row_key", "read_rows", "write_rows"]
+
+#: controller -> (junction mode, uses the RV rate, rule controller name or None)
+RULE_CONTROLLERS = {
+    "hv_signalized": ("signal", False, None),
+    "hv_unsignalized": ("priority", False, None),
+    "fcfs": ("rv", True, "fcfs"),
+    "always_go": ("rv", True, "always_go"),
+}
+HV_ONLY = ("hv_signalized", "hv_unsignalized")
+BACKENDS = ("light", "sumo")
+
+#: The reduced variant for CI (``--quick``): same code path, small grid, short runs.
+QUICK = dict(scenario="grid-2x2", seeds=(0,), scales=(0.5, 1.0), controllers=("hv_signalized", "fcfs"),
+             duration=300.0, measure_last=200.0, out_dir="runs/validate-quick")
+FULL = dict(scenario="colorado_springs", seeds=(0, 1, 2), scales=(0.5, 0.75, 1.0, 1.25),
+            controllers=tuple(RULE_CONTROLLERS), duration=1500.0, measure_last=1000.0, out_dir="runs/validate")
+
+# -- CSV layout ----------------------------------------------------------------------------
+KEY_COLUMNS = ("scenario", "duration", "measure_last", "rv_rate", "controller", "checkpoint", "scale", "seed", "backend")
+METRIC_COLUMNS = ("mean_waiting", "mean_waiting_hv", "mean_waiting_rv", "queue_waiting", "passages", "departures",
+                  "inserted", "arrived", "arrived_in_window", "insertion_queue", "total_time_spent_h",
+                  "vehicle_hours_in_network", "insertion_delay_h", "mean_travel_time", "conflicts",
+                  "conflicts_controlled", "rv_conflicts", "collisions", "forced_commits", "max_rv_hold",
+                  "rv_share_spread", "vehicle_updates", "teleports", "sumo_collisions", "stop_refusals")
+RUN_COLUMNS = ("status", "error", "sumo_version", "wall_s", "wall_total_s", "finished_at")
+ARRAY_COLUMNS = ("per_intersection_waiting", "per_intersection_passages")
+COLUMNS = KEY_COLUMNS + RUN_COLUMNS + METRIC_COLUMNS + ARRAY_COLUMNS
+_FLOAT_KEYS = ("duration", "measure_last", "rv_rate", "scale")
+_FLOAT_COLUMNS = set(METRIC_COLUMNS) | {"wall_s", "wall_total_s"}
+
+
+@dataclass
+class ValidateArgs:
+    scenario: str = FULL["scenario"]
+    seeds: tuple[int, ...] = FULL["seeds"]
+    scales: tuple[float, ...] = FULL["scales"]
+    controllers: tuple[str, ...] = FULL["controllers"]
+    checkpoints: dict[str, str] = field(default_factory=dict)  # method name -> checkpoint path (a controller each)
+    duration: float = FULL["duration"]  # s simulated per run
+    measure_last: float = FULL["measure_last"]  # s at the end of each run where the metrics are measured
+    rv_rate: float = 0.6  # RV share for the RV controllers (HV-only controllers: 0)
+    out_dir: str = FULL["out_dir"]
+    workers: int = 1  # SUMO processes at a time
+    timeout: float | None = 3600.0  # s per SUMO run, then it is killed and recorded as failed
+    device: str = "cpu"  # torch device for checkpoint policies
+
+    @property
+    def methods(self) -> tuple[str, ...]:
+        """The controllers, then the checkpoint policies (in the order given)."""
+        return tuple(self.controllers) + tuple(m for m in self.checkpoints if m not in self.controllers)
+
+    @property
+    def measure_start(self) -> float:
+        return float(self.duration) - float(self.measure_last)
+
+    def validate(self) -> None:
+        for c in self.controllers:
+            if c not in RULE_CONTROLLERS:
+                hint = " (trained policies are passed as --checkpoint METHOD=PATH)" if c in ("narl", "local_rl") else ""
+                raise ValueError(f"unknown controller {c!r}; known: {', '.join(RULE_CONTROLLERS)}{hint}")
+        for m, p in self.checkpoints.items():
+            if m in RULE_CONTROLLERS:
+                raise ValueError(f"checkpoint name {m!r} is a rule controller's; name the policy otherwise (e.g. narl)")
+            if not m or "," in m:
+                raise ValueError(f"bad checkpoint name {m!r}")
+            if not Path(p).is_file():
+                raise FileNotFoundError(f"checkpoint for {m!r} not found: {p}")
+        if not self.methods:
+            raise ValueError("no controllers to validate")
+        if len(set(self.controllers)) != len(self.controllers):
+            raise ValueError(f"controllers listed twice: {self.controllers}")
+        if not self.seeds:
+            raise ValueError("no seeds")
+        if any(int(s) < 0 for s in self.seeds) or len(set(self.seeds)) != len(self.seeds):
+            raise ValueError(f"seeds must be distinct non-negative integers, got {self.seeds}")
+        if not self.scales:
+            raise ValueError("no demand scales")
+        if any(not (math.isfinite(s) and s > 0) for s in self.scales) or len(set(self.scales)) != len(self.scales):
+            raise ValueError(f"demand scales must be distinct positive numbers, got {self.scales}")
+        if not (math.isfinite(self.duration) and self.duration > 0):
+            raise ValueError(f"duration must be a positive number of seconds, got {self.duration!r}")
+        if not (0 < self.measure_last <= self.duration):
+            raise ValueError(f"measure_last must be in (0, duration = {self.duration:g}], got {self.measure_last!r}")
+        if not (0.0 <= self.rv_rate <= 1.0):
+            raise ValueError(f"rv_rate must be in [0, 1], got {self.rv_rate!r}")
+        if int(self.workers) < 1:
+            raise ValueError(f"workers must be >= 1, got {self.workers!r}")
+        if self.timeout is not None and not (self.timeout > 0):
+            raise ValueError(f"timeout must be a positive number of seconds, got {self.timeout!r}")
+
+    def points(self) -> list[tuple[str, float, int, str]]:
+        """Every requested (controller, scale, seed, backend)."""
+        return [(m, float(sc), int(s), b) for m in self.methods for sc in self.scales for s in self.seeds for b in BACKENDS]
+
+    def key(self, controller: str, scale: float, seed: int, backend: str) -> tuple:
+        return (self.scenario, float(self.duration), float(self.measure_last), float(self.rv_rate), controller,
+                self.checkpoints.get(controller, ""), float(scale), int(seed), backend)
+
+
+def resolve_args(quick: bool = False, **given: Any) -> ValidateArgs:
+    """Arguments from the full defaults (or ``QUICK``), overridden by every given value that is not None."""
+    base = dict(QUICK if quick else FULL)
+    base.update({k: v for k, v in given.items() if v is not None})
+    for k in ("seeds", "scales", "controllers"):
+        base[k] = tuple(base[k])
+    base["seeds"] = tuple(int(s) for s in base["seeds"])
+    base["scales"] = tuple(float(s) for s in base["scales"])
+    if "checkpoints" in base:
+        base["checkpoints"] = dict(base["checkpoints"])
+    return ValidateArgs(**base)
+
+
+def label(point) -> str:
+    c, sc, s, b = point
+    return f"{c} x{sc:g} seed {s} {b}"
+
+
+# ================================================================================ one run
+def _flat(summary: dict) -> dict:
+    out = {k: float(summary[k]) if summary.get(k) is not None else math.nan for k in METRIC_COLUMNS if k in summary}
+    out["per_intersection_waiting"] = " ".join(f"{x:.3f}" for x in np.asarray(summary["per_intersection_waiting"], float))
+    out["per_intersection_passages"] = " ".join(str(int(x)) for x in np.asarray(summary["per_intersection_passages"]))
+    out["sumo_version"] = str(summary.get("sumo_version") or "")
+    return out
+
+
+def run_point(scenario: str, controller: str, backend: str, seed: int, scale: float, duration: float,
+              measure_start: float, rv_rate: float, checkpoint: str | None = None, device: str = "cpu") -> dict:
+    """One run; returns the flat metrics (``METRIC_COLUMNS``, per-intersection arrays as
+    text), ``sumo_version`` and ``wall_s`` (seconds in the run loop) / ``wall_total_s``
+    (build + run + close). Module-level, so it runs in a spawned process for SUMO."""
+    t_total = time.perf_counter()
+    if checkpoint:
+        summary, wall = _run_policy(scenario, checkpoint, backend, seed, scale, duration, measure_start, rv_rate, device)
+    else:
+        summary, wall = _run_rule(scenario, controller, backend, seed, scale, duration, measure_start, rv_rate)
+    out = _flat(summary)
+    out["wall_s"] = wall
+    out["wall_total_s"] = time.perf_counter() - t_total
+    return out
+
+
+def _run_rule(scenario, controller, backend, seed, scale, duration, measure_start, rv_rate):
+    from narl_highway.engine.controllers import make_controller
+
+    mode, uses_rv, rule = RULE_CONTROLLERS[controller]
+    kw = dict(duration=duration, seed=seed, rv_rate=rv_rate if uses_rv else 0.0, demand_scale=scale,
+              junction_mode=mode, measure_start=measure_start)
+    if backend == "sumo":
+        from .sumo_backend import make_sumo_engine
+
+        eng = make_sumo_engine(scenario, **kw)
+    else:
+        from narl_highway.simulation import make_engine
+
+        eng = make_engine(scenario, **kw)
+    try:
+        t0 = time.perf_counter()
+        eng.run(make_controller(rule) if rule else None)
+        wall = time.perf_counter() - t0
+        summary = eng.metrics.summary()
+    finally:
+        if hasattr(eng, "close"):
+            eng.close()
+    return summary, wall
+
+
+def _policy_env(scenario: str, policy, backend: str, seed: int, scale: float, duration: float, measure_start: float,
+                rv_rate: float):
+    from narl_highway.agents.train import TrainArgs, make_env
+
+    meta = policy.metadata
+    kind = meta.get("policy") or {"NARL": "narl", "LocalRL": "local"}.get(meta.get("obs_type"), "narl")
+    return make_env(TrainArgs(scenario=scenario, backend=backend, policy=kind, rv_rate=rv_rate, duration=duration,
+                              seed=seed, env={"warmup": measure_start, "demand_scale": scale}))
+
+
+def _run_policy(scenario, checkpoint, backend, seed, scale, duration, measure_start, rv_rate, device):
+    import torch
+
+    from narl_highway.agents.evaluate import PolicyController
+
+    torch.set_num_threads(1)
+    policy = PolicyController(checkpoint, device=device)
+    env = _policy_env(scenario, policy, backend, seed, scale, duration, measure_start, rv_rate)
+    try:
+        policy.check_env(env)
+        t0 = time.perf_counter()
+        obs, info = env.reset(seed=seed)
+        done = False
+        while not done:
+            obs, _, terminated, truncated, info = env.step(policy.act_batch(obs, info))
+            done = terminated or truncated
+        wall = time.perf_counter() - t0
+        summary = info["metrics"]
+    finally:
+        env.close()
+    return summary, wall
+
+
+# ================================================================================ preflight
+def preflight(args: ValidateArgs) -> str:
+    """Check everything that can be checked before any work; returns the SUMO version.
+
+    Raises ``ValueError``/``FileNotFoundError`` for bad arguments, an unknown scenario
+    (``ScenarioError``) or a checkpoint that does not fit the scenario (its observation
+    layout), and :class:`.sumo_runtime.SumoUnavailableError` when SUMO is missing or broken.
+    """
+    from narl_highway.scenario import load_scenario
+
+    from .sumo_runtime import check_sumo
+
+    args.validate()
+    version = check_sumo()
+    sc = load_scenario(args.scenario)
+    sc.validate()
+    if args.checkpoints:
+        from narl_highway.agents.evaluate import PolicyController
+
+        for m, path in args.checkpoints.items():
+            policy = PolicyController(path, device=args.device)
+            env = _policy_env(args.scenario, policy, "light", int(args.seeds[0]), float(args.scales[0]),
+                              float(args.duration), args.measure_start, float(args.rv_rate))
+            try:
+                policy.check_env(env)
+            finally:
+                env.close()
+    return version
+
+
+# ================================================================================ the run loop
+def _point_kwargs(args: ValidateArgs, controller: str, scale: float, seed: int, backend: str) -> dict:
+    return dict(scenario=args.scenario, controller=controller, backend=backend, seed=int(seed), scale=float(scale),
+                duration=float(args.duration), measure_start=args.measure_start, rv_rate=float(args.rv_rate),
+                checkpoint=args.checkpoints.get(controller) or None, device=args.device)
+
+
+def run_missing(args: ValidateArgs, rows: list[dict], csv_path: str | Path, runner: Callable = run_point,
+                progress: bool = True) -> tuple[int, list[tuple[str, str]]]:
+    """Run the requested points that have no ok row in ``rows``: light runs in this
+    process, SUMO runs in fresh spawned processes, ``args.workers`` at a time. Each
+    result (ok, or failed with its error) replaces its point's row in ``rows`` or is
+    appended, and ``csv_path`` is rewritten after every run (an interruption loses at
+    most the runs in flight). Returns the runs made and the (label, error) of the failed ones."""
+    from tqdm import tqdm
+
+    from .isolation import run_isolated_many
+
+    index = {row_key(r): i for i, r in enumerate(rows)}
+    todo = [p for p in args.points() if not (args.key(*p) in index and rows[index[args.key(*p)]]["status"] == "ok")]
+    failed: list[tuple[str, str]] = []
+
+    def record(point, value: dict | None, error: str, wall_total: float | None = None) -> None:
+        row = {k: v for k, v in zip(KEY_COLUMNS, args.key(*point))}
+        row.update({k: math.nan for k in METRIC_COLUMNS}, per_intersection_waiting="", per_intersection_passages="",
+                   sumo_version="", wall_s=math.nan, wall_total_s=math.nan)
+        if value is not None:
+            row.update(value)
+            if wall_total is not None:
+                row["wall_total_s"] = wall_total  # the SUMO process, start-up included
+        row["status"] = "ok" if value is not None else "failed"
+        row["error"] = "" if value is not None else " ".join(error.split())[:500]
+        row["finished_at"] = time.strftime("%Y-%m-%dT%H:%M:%S")
+        k = row_key(row)
+        if k in index:
+            rows[index[k]] = row
+        else:
+            index[k] = len(rows)
+            rows.append(row)
+        write_rows(csv_path, rows)
+        if value is None:
+            failed.append((label(point), row["error"]))
+
+    light = [p for p in todo if p[3] == "light"]
+    sumo = [p for p in todo if p[3] == "sumo"]
+    if light and runner is run_point:
+        _warm_up(args)
+    with tqdm(total=len(todo), desc="validate", unit="run", disable=not progress) as bar:
+        for p in light:
+            bar.set_postfix_str(label(p))
+            try:
+                value = runner(**_point_kwargs(args, *p))
+                record(p, value, "")
+            except Exception as exc:  # noqa: BLE001 -- recorded for the point; the others go on
+                record(p, None, f"{type(exc).__name__}: {exc}")
+            bar.update(1)
+        w = int(args.workers)
+        for i in range(0, len(sumo), w):
+            batch = sumo[i:i + w]
+            bar.set_postfix_str(", ".join(label(p) for p in batch))
+            results = run_isolated_many(runner, [_point_kwargs(args, *p) for p in batch], max_workers=w,
+                                        timeout=args.timeout, labels=[label(p) for p in batch])
+            for p, res in zip(batch, results):
+                if res.ok:
+                    record(p, res.value, "", wall_total=res.wall_s)
+                else:
+                    record(p, None, res.error.summary if res.error is not None else "unknown failure")
+                bar.update(1)
+    return len(todo), failed
+
+
+def _warm_up(args: ValidateArgs) -> None:
+    """A short untimed light run per junction mode, so that compilation and first-call
+    caches do not count in the first timed run's wall time."""
+    from narl_highway.engine.controllers import make_controller
+    from narl_highway.simulation import make_engine
+
+    for mode, uses_rv, rule in {RULE_CONTROLLERS[m] for m in args.controllers}:
+        try:
+            eng = make_engine(args.scenario, duration=min(30.0, float(args.duration)), seed=0,
+                              rv_rate=float(args.rv_rate) if uses_rv else 0.0, junction_mode=mode, measure_start=0.0)
+            eng.run(make_controller(rule) if rule else None)
+        except Exception:  # noqa: BLE001 -- the timed run reports the error for its point
+            pass
+
+
+def missing_points(args: ValidateArgs, rows: Sequence[dict]) -> list[tuple[tuple, str]]:
+    """The requested points without an ok row, each with why (``not run`` or its error)."""
+    by_key = {row_key(r): r for r in rows}
+    missing = []
+    for p in args.points():
+        r = by_key.get(args.key(*p))
+        if r is None or r["status"] != "ok":
+            missing.append((p, "not run" if r is None else f"failed: {r['error']}"))
+    return missing
+
+
+# ================================================================================ the results CSV
+def row_key(r: dict) -> tuple:
+    """A row's :meth:`ValidateArgs.key`."""
+    return (str(r["scenario"]), float(r["duration"]), float(r["measure_last"]), float(r["rv_rate"]),
+            str(r["controller"]), str(r["checkpoint"] or ""), float(r["scale"]), int(r["seed"]), str(r["backend"]))
+
+
+def read_rows(path: str | Path) -> list[dict]:
+    rows = read_csv(path)
+    for r in rows:
+        for k in _FLOAT_KEYS:
+            r[k] = float(r[k])
+        r["seed"] = int(r["seed"])
+        for k in _FLOAT_COLUMNS:
+            v = r.get(k, "")
+            r[k] = float(v) if v not in ("", None) else math.nan
+        for k in COLUMNS:
+            r.setdefault(k, "")
+    return rows
+
+
+def _cell(v) -> str:
+    if isinstance(v, float):
+        if math.isnan(v):
+            return ""
+        if v.is_integer() and abs(v) < 1e15:
+            return str(int(v))
+        return repr(v)  # round-trips exactly
+    return str(v)
+
+
+def write_rows(path: str | Path, rows: Sequence[dict]) -> None:
+    atomic_write_csv(path, COLUMNS, ([_cell(r.get(k, "")) for k in COLUMNS] for r in rows))
