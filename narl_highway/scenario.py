@@ -7,6 +7,7 @@ provenance, licence and defaults. Built-in: ``colorado_springs`` and ``grid-RxC`
 """
 from __future__ import annotations
 
+import copy
 import json
 import re
 from dataclasses import dataclass, field
@@ -19,6 +20,8 @@ from .network.routes import CompiledRoutes, compile_routes
 
 VARIANTS = ("signalized", "unsignalized")
 _GRID = re.compile(r"^grid-(\d+)x(\d+)$")
+#: name or path -> the scenario loaded once per process; never handed out (see shared_scenario)
+_LOADED: dict[str, "Scenario"] = {}
 
 
 class ScenarioError(ValueError):
@@ -88,14 +91,20 @@ def known_scenarios() -> list[str]:
     return names + ["grid-RxC (e.g. grid-3x3)"]
 
 
+def grid_size(name: str) -> tuple[int, int] | None:
+    """``(rows, cols)`` of a ``grid-RxC`` name; None for any other name."""
+    m = _GRID.match(str(name))
+    return (int(m.group(1)), int(m.group(2))) if m else None
+
+
 def load_scenario(name_or_path: str | Path) -> Scenario:
     """Load a scenario by built-in name (``colorado_springs``, ``grid-3x3``) or folder path."""
     text = str(name_or_path)
-    m = _GRID.match(text)
-    if m:
+    grid = grid_size(text)
+    if grid:
         from .scenarios import ensure_grid
 
-        folder = ensure_grid(int(m.group(1)), int(m.group(2)))
+        folder = ensure_grid(*grid)
     elif (builtin_dir() / text / "scenario.json").exists():
         folder = builtin_dir() / text
     elif Path(text).is_dir() or Path(text).name == "scenario.json":
@@ -103,6 +112,19 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     else:
         raise ScenarioError(f"unknown scenario {text!r}; known: {', '.join(known_scenarios())}, or a folder path")
     return read_scenario_folder(folder)
+
+
+def shared_scenario(name_or_path: str | Path, variant: str | None = None) -> Scenario:
+    """:func:`load_scenario`, loaded (and with ``variant``, compiled) once per process: every
+    call returns its own deep copy of that one, so callers share no state (an env that
+    changes its scenario's arrays changes only its own). A copy costs milliseconds;
+    compiling Colorado's variant a third of a second."""
+    key = str(name_or_path)
+    if key not in _LOADED:
+        _LOADED[key] = load_scenario(key)
+    if variant is not None:
+        _LOADED[key]._graphs(variant)
+    return copy.deepcopy(_LOADED[key])
 
 
 def read_scenario_folder(folder: Path) -> Scenario:

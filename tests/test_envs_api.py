@@ -247,3 +247,27 @@ def test_async_vector_env_with_spawn(cross):
             assert info["transitions"].shape == (2,)  # one Transitions object per env
     finally:
         venv.close()
+
+
+def test_envs_of_one_scenario_name_share_no_state():
+    """Each env gets its own copy of a named scenario (loaded and compiled once per process):
+    changing one env's network or metadata changes no other env's."""
+    config = {"scenario": "colorado_springs", "junction_mode": "signalized", "duration": 20.0, "warmup": 0.0}
+    a, b = NarlEnv(config), NarlEnv(config)
+    assert a.scenario is not b.scenario and a.graph is not b.graph and a.routes is not b.routes
+    speed, dirs = b.graph.lane_speed.copy(), b.inter.dir_edge.copy()
+    a.graph.lane_speed[:] = 0.0
+    a.inter.dir_edge[:] = -1
+    a.scenario.metadata["name"] = "changed"
+    c = NarlEnv(config)
+    for env in (b, c):
+        np.testing.assert_array_equal(env.graph.lane_speed, speed)
+        np.testing.assert_array_equal(env.inter.dir_edge, dirs)
+        assert env.scenario.metadata["name"] == "colorado_springs"
+
+
+def test_grid_names():
+    from narl_highway.scenario import grid_size
+
+    assert grid_size("grid-3x12") == (3, 12)
+    assert grid_size("grid-3x") is None and grid_size("colorado_springs") is None and grid_size("xgrid-1x1") is None

@@ -66,10 +66,8 @@ throughput, fair-accounting figures).
 """
 from __future__ import annotations
 
-import re
 import warnings
-from pathlib import Path
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -81,8 +79,6 @@ from .observation import ObservationBuilder
 from .rewards import conflict_component, decision_components, total_reward
 
 NO_ACTION = -1
-_GRID = re.compile(r"^grid-(\d+)x(\d+)$")
-_SCENARIO_CACHE: dict[str, Any] = {}
 
 
 class Transitions(NamedTuple):
@@ -125,24 +121,15 @@ class Transitions(NamedTuple):
                    z(np.float32), o.copy(), z(bool), z(bool), z(bool), z(bool), z(np.float64), z(np.float64), z(np.int64))
 
 
-def resolve_scenario(value):
-    """A Scenario from a Scenario object, a built-in name, ``grid-RxC`` or a folder path (cached per process)."""
+def resolve_scenario(value, variant: str | None = None):
+    """A Scenario object as it is; a built-in name, ``grid-RxC`` or a folder path: this
+    env's own copy of the scenario loaded (and compiled for ``variant``) once per process
+    (:func:`narl_highway.scenario.shared_scenario`)."""
     if hasattr(value, "lane_graph") and hasattr(value, "demand"):
         return value
-    key = str(value)
-    if key in _SCENARIO_CACHE:
-        return _SCENARIO_CACHE[key]
-    from ..scenario import load_scenario, read_scenario_folder
+    from ..scenario import shared_scenario
 
-    m = _GRID.match(key)
-    if m:
-        from ..scenarios import ensure_grid
-
-        sc = read_scenario_folder(Path(ensure_grid(int(m.group(1)), int(m.group(2)))))
-    else:
-        sc = load_scenario(key)
-    _SCENARIO_CACHE[key] = sc
-    return sc
+    return shared_scenario(value, variant)
 
 
 class NarlEnv(gym.Env):
@@ -224,7 +211,6 @@ class NarlEnv(gym.Env):
         from ..engine.config import EngineConfig
 
         c = self.config
-        self.scenario = resolve_scenario(self._scenario_source())
         self.junction_mode = JUNCTION_MODES[c["junction_mode"]]
         self._rv_mode = self.junction_mode == "rv"
         try:
@@ -235,6 +221,7 @@ class NarlEnv(gym.Env):
         except (TypeError, ValueError) as exc:
             raise ConfigError(f"config key 'engine': {exc}") from None
         variant = self._engine_config.net_variant
+        self.scenario = resolve_scenario(self._scenario_source(), variant)
         self.graph = self.scenario.lane_graph(variant)
         self.inter = self.scenario.intersections(variant)
         self.routes = self.scenario.routes(variant)
