@@ -104,3 +104,23 @@ def test_registration_is_idempotent_and_makes_envs(cross):
     assert isinstance(env.unwrapped, SingleIntersectionEnv)
     with pytest.raises(ConfigError, match="'nope'"):
         gym.make("narl-single-v0", config={"nope": 1})
+
+
+def test_observation_types_and_reward_weights_by_name(cross):
+    import numpy as np
+
+    from narl_highway.envs.observation import LocalObservation, NarlObservation, observation_factory
+
+    narl, local = make(cross), make(cross, observation={"type": "LocalRL"})
+    assert type(narl.builder) is NarlObservation and type(local.builder) is LocalObservation
+    assert narl.observation_space == narl.builder.space(narl.max_rvs)
+    assert [n.split(".")[0] for n in local.builder.describe()] == ["local"] * local.obs_dim
+    with pytest.raises(ValueError, match="unknown observation type 'Global'; known: NARL, LocalRL"):
+        observation_factory("Global", narl.graph, narl.inter, narl.routes)
+    # components by name, weighted by config: R_local and R_conflict 1, R_neighbor alpha
+    comps = {"R_local": np.array([0.5, -0.2]), "R_conflict": np.array([-1.0, 0.0]), "R_neighbor": np.array([0.4, 0.0])}
+    assert narl.reward_fn.weights == {"R_local": 1.0, "R_conflict": 1.0, "R_neighbor": 1.0}
+    assert local.reward_fn.weights["R_neighbor"] == 0.0
+    np.testing.assert_allclose(make(cross, reward={"alpha": 0.5}).reward_fn.total(comps), [-0.3, -0.2])
+    penal = make(cross, reward={"conflict_penalty": 2.5}).reward_fn
+    assert penal.entry(np.array([True, False]))["R_conflict"].tolist() == [-2.5, 0.0]

@@ -75,8 +75,8 @@ from gymnasium import spaces
 
 from ..semantics import GO, STOP
 from .config import JUNCTION_MODES, ConfigError, engine_overrides, merge_config, validate_config
-from .observation import ObservationBuilder
-from .rewards import conflict_component, decision_components, total_reward
+from .observation import observation_factory
+from .rewards import NarlReward
 
 NO_ACTION = -1
 
@@ -229,19 +229,14 @@ class NarlEnv(gym.Env):
             raise ConfigError(f"junction_mode 'rv' needs controlled intersections; scenario {self.scenario.name!r} has none")
         ec = self._engine_config
         o = c["observation"]
-        self.builder = ObservationBuilder(self.graph, self.inter, self.routes, obs_type=o["type"],
-                                          zone_length=ec.control_zone_length, waiting_speed=ec.waiting_speed,
-                                          wait_scale=o["wait_scale"], queue_scale=o["queue_scale"],
-                                          hv_spacing=ec.hv.length + ec.hv.min_gap, rv_spacing=ec.rv.length + ec.rv.min_gap)
+        self.builder = observation_factory(o["type"], self.graph, self.inter, self.routes,
+                                           zone_length=ec.control_zone_length, waiting_speed=ec.waiting_speed,
+                                           wait_scale=o["wait_scale"], queue_scale=o["queue_scale"],
+                                           hv_spacing=ec.hv.length + ec.hv.min_gap, rv_spacing=ec.rv.length + ec.rv.min_gap)
         self.obs_dim = self.builder.obs_dim
         self.max_rvs = int(c["max_rvs"]) if c["max_rvs"] is not None else self.builder.max_rvs_bound
         self.n_substeps = int(round(c["decision_interval"] / c["step_length"]))
-        r = c["reward"]
-        self.alpha = float(r["alpha"]) if r["alpha"] is not None else (1.0 if o["type"] == "NARL" else 0.0)
-        self.p_target = float(r["p_target"]) if r["p_target"] is not None else float(c["rv_rate"])
-        self.p_empty = r["p_empty"]
-        self.conflict_penalty = float(r["conflict_penalty"])
-        self.local_waiting = r["local_waiting"]
+        self.reward_fn = NarlReward.from_config(c["reward"], c["rv_rate"], default_alpha=self.builder.neighbor_weight)
         self._warm_ctrl = None
         if c["warmup_controller"] is not None:
             from ..engine.controllers import make_controller
@@ -249,8 +244,17 @@ class NarlEnv(gym.Env):
             self._warm_ctrl = make_controller(c["warmup_controller"])
         self.metadata = dict(self.metadata, render_fps=max(1, int(round(1.0 / c["step_length"]))))
 
+    @property
+    def alpha(self) -> float:
+        """Weight of R_neighbor (config ``reward.alpha``, or the observation type's default)."""
+        return self.reward_fn.alpha
+
+    @property
+    def p_target(self) -> float:
+        return self.reward_fn.p_target
+
     def define_spaces(self) -> None:
-        self.observation_space = spaces.Box(0.0, 1.0, shape=(self.max_rvs, self.obs_dim), dtype=np.float32)
+        self.observation_space = self.builder.space(self.max_rvs)
         self.action_space = spaces.MultiDiscrete(np.full(self.max_rvs, 3), start=np.full(self.max_rvs, NO_ACTION))
 
     # ==================================================================================
@@ -327,12 +331,12 @@ class NarlEnv(gym.Env):
         n = self._n_slots
         veh = self._slot_rv[:n].copy()
         a = act[:n].astype(np.int8)
-        r_local, r_nb = self._decision_rewards(a)
+        decided = self._decision_rewards(a)
         self._open[veh] = True
         self._open_obs[veh] = self._slot_rows["obs"]
         self._open_action[veh] = a
-        self._open_rl[veh] = r_local
-        self._open_rn[veh] = r_nb
+        self._open_rl[veh] = decided["R_local"]
+        self._open_rn[veh] = decided["R_neighbor"]
         self._open_time[veh] = self.engine.time
         self._open_step[veh] = self._decision_step
         self._open_slot[veh] = np.arange(n, dtype=np.int32)
@@ -366,12 +370,9 @@ class NarlEnv(gym.Env):
         return obs, reward, bool(self._is_terminated()), bool(truncated), info
 
     # -- hooks ---------------------------------------------------------------------------
-    def _decision_rewards(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Hook: (R_local, R_neighbor) of the current rows' decisions."""
-        rows = self._slot_rows
-        cost = rows["w_other_max"] if self.local_waiting == "net" else None
-        return decision_components(actions, rows["w_own"], rows["p_down"], rows["down_intersection"] >= 0,
-                                   self.p_target, self.p_empty, w_go_cost=cost)
+    def _decision_rewards(self, actions: np.ndarray) -> dict[str, np.ndarray]:
+        """Hook: ``R_local`` and ``R_neighbor`` of the current rows' decisions, by name."""
+        return self.reward_fn.decision(actions, self._slot_rows)
 
     def _reward(self, closed: Transitions) -> float:
         """Hook: the scalar step reward = sum of the rewards of the transitions closed now."""
@@ -477,7 +478,7 @@ class NarlEnv(gym.Env):
             veh = veh[np.lexsort((veh, dist))[: self.max_rvs]]
         veh = np.sort(veh)
         n = len(veh)
-        rows = self.builder.rows(e, self._snap, veh)
+        rows = self.builder.observe(e, self._snap, veh)
         self._slot_rows = rows
         self._slot_rv = np.full(self.max_rvs, -1, np.int64)
         self._slot_rv[:n] = veh
@@ -488,7 +489,7 @@ class NarlEnv(gym.Env):
 
     def observe_vehicles(self, vehicles) -> dict[str, np.ndarray]:
         """Observation rows (and reward inputs) of any vehicles now, w.r.t. their next controlled crossing."""
-        return self.builder.rows(self.engine, self._snap, np.asarray(vehicles, np.int64))
+        return self.builder.observe(self.engine, self._snap, np.asarray(vehicles, np.int64))
 
     def _close_transitions(self, truncated: bool) -> Transitions:
         open_ids = np.flatnonzero(self._open)
@@ -508,11 +509,11 @@ class NarlEnv(gym.Env):
         if row_c.any():
             next_obs[row_c] = self._slot_rows["obs"][slot_of[c[row_c]]]
         if (~row_c).any():
-            next_obs[~row_c] = self.builder.rows(self.engine, self._snap, c[~row_c])["obs"]
+            next_obs[~row_c] = self.builder.observe(self.engine, self._snap, c[~row_c])["obs"]
         conflict = term_c & self._ent_conflict[c]
-        r_conf = conflict_component(conflict, self.conflict_penalty)
-        r_local, r_nb = self._open_rl[c], self._open_rn[c]
-        reward = total_reward(r_local, r_conf, r_nb, self.alpha)
+        comps = {"R_local": self._open_rl[c], "R_neighbor": self._open_rn[c], **self.reward_fn.entry(conflict)}
+        reward = self.reward_fn.total(comps)
+        r_local, r_conf, r_nb = comps["R_local"], comps["R_conflict"], comps["R_neighbor"]
         out = Transitions(
             rv_id=c.astype(np.int64), intersection=self._open_inter[c].copy(), passage=self._open_passage[c].copy(),
             obs=self._open_obs[c].copy(), action=self._open_action[c].copy(), reward=reward.astype(np.float32),

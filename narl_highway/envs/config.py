@@ -20,10 +20,12 @@ import dataclasses
 import math
 from pathlib import Path
 
+from .observation import OBSERVATIONS
+
 #: keys whose value is a dict with free sub-keys (validated elsewhere)
 FREEFORM = frozenset({"engine"})
 
-OBSERVATION_TYPES = ("NARL", "LocalRL")
+OBSERVATION_TYPES = tuple(OBSERVATIONS)
 BACKENDS = ("light", "sumo")
 #: env junction modes -> engine junction modes (engine names accepted as aliases)
 JUNCTION_MODES = {"signalized": "signal", "unsignalized": "priority", "rv": "rv",

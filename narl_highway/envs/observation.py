@@ -34,12 +34,19 @@ number of directions of any controlled intersection of the scenario,
 
 Also per intersection: the RV share of the vehicles in its control zones now (``p``),
 used by R_neighbor.
+
+One class per observation type (as in highway-env): :class:`NarlObservation` and
+:class:`LocalObservation`, each with ``space(max_rvs)`` and ``observe(engine, snapshot,
+vehicles)``, on the direction summaries of :class:`ObservationBuilder`;
+:func:`observation_factory` makes one from its name (``config["observation"]["type"]``).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
+from gymnasium import spaces
 
 N_FEATURES = 3  # q, w, o
 FEATURE_NAMES = ("queue", "waiting", "occupancy")
@@ -96,21 +103,34 @@ def zone_capacity(graph, inter, zone_length: float, spacing: float, max_depth: i
     return np.array([fronts(int(e), zone_length, 0) for e in inter.dir_edge.tolist()], dtype=np.float64)
 
 
-class ObservationBuilder:
-    """Computes snapshots and RV observation rows for one compiled scenario variant."""
+class Crossing(NamedTuple):
+    """One controlled crossing of each of ``n`` vehicles (``valid`` False: none)."""
 
-    def __init__(self, graph, inter, routes, obs_type: str = "NARL", zone_length: float = 30.0,
-                 waiting_speed: float = 0.1, wait_scale: float = 60.0, queue_scale: float | None = None,
-                 hv_spacing: float = 7.5, rv_spacing: float = 7.5):
+    valid: np.ndarray  # bool [n]
+    intersection: np.ndarray  # int64 [n], -1 where not valid
+    direction: np.ndarray  # int64 [n] global direction index, -1 where not valid
+
+
+class ObservationBuilder:
+    """The direction summaries of one compiled scenario variant, which every observation
+    type is built from: zone capacities, :meth:`snapshot` and rotated :meth:`block` rows.
+    A type (a subclass) names its blocks and implements :meth:`observe`."""
+
+    name = ""  # the type's name in config["observation"]["type"]
+    blocks: tuple[str, ...] = ()  # the blocks of a row, in order (see describe())
+    neighbor_weight = 0.0  # weight of R_neighbor when config reward.alpha is None
+
+    def __init__(self, graph, inter, routes, zone_length: float = 30.0, waiting_speed: float = 0.1,
+                 wait_scale: float = 60.0, queue_scale: float | None = None, hv_spacing: float = 7.5,
+                 rv_spacing: float = 7.5):
         self.graph, self.inter, self.routes = graph, inter, routes
-        self.obs_type = obs_type
         self.zone_length = float(zone_length)
         self.waiting_speed = float(waiting_speed)
         self.wait_scale = float(wait_scale)
         self.n_dirs_total = len(inter.dir_edge)
         self.max_dirs = max(1, inter.max_directions)
         self.block_dim = self.max_dirs * N_FEATURES
-        self.obs_dim = self.block_dim * (2 if obs_type == "NARL" else 1)
+        self.obs_dim = self.block_dim * len(self.blocks)
         self.capacity = zone_capacity(graph, inter, zone_length, hv_spacing)
         self.queue_norm = np.full(self.n_dirs_total, float(queue_scale)) if queue_scale else np.maximum(self.capacity, 1.0)
         self.rv_capacity = zone_capacity(graph, inter, zone_length, rv_spacing)
@@ -135,6 +155,26 @@ class ObservationBuilder:
     def max_rvs_bound(self) -> int:
         """An upper bound on RVs that can await a decision at once (standstill packing of every zone)."""
         return max(1, int(np.ceil(self.rv_capacity.sum())))
+
+    def space(self, max_rvs: int) -> spaces.Box:
+        """The env's observation space: ``max_rvs`` rows of ``obs_dim`` numbers in [0, 1]."""
+        return spaces.Box(0.0, 1.0, shape=(max_rvs, self.obs_dim), dtype=np.float32)
+
+    def observe(self, engine, snap: "Snapshot", vehicles: np.ndarray) -> dict[str, np.ndarray]:
+        """Observation rows of ``vehicles`` w.r.t. their next controlled crossing, plus reward inputs.
+
+        Vehicles with no controlled crossing left (or no longer in the network) get zero
+        rows. Returns ``obs`` [n, obs_dim] float32, ``intersection``, ``direction``,
+        ``passage`` (crossing index along the route), ``w_own`` (normalized waiting of the
+        own direction), ``w_other_max`` (the largest normalized waiting of the other
+        directions of that intersection, 0 if none), ``down_intersection`` (-1 if none)
+        and ``p_down`` (RV share there, NaN if none or empty).
+        """
+        raise NotImplementedError(f"{type(self).__name__} is no observation type; use observation_factory()")
+
+    def rows(self, engine, snap: "Snapshot", vehicles: np.ndarray) -> dict[str, np.ndarray]:
+        """:meth:`observe` (its earlier name)."""
+        return self.observe(engine, snap, vehicles)
 
     # ------------------------------------------------------------------------------------
     def zone_members(self, engine) -> tuple[np.ndarray, np.ndarray]:
@@ -187,54 +227,89 @@ class ObservationBuilder:
         out[~valid] = 0.0
         return out.reshape(n, self.block_dim)
 
-    def rows(self, engine, snap: Snapshot, vehicles: np.ndarray) -> dict[str, np.ndarray]:
-        """Observation rows of ``vehicles`` w.r.t. their next controlled crossing, plus reward inputs.
+    def crossing_block(self, snap: Snapshot, crossing: Crossing) -> np.ndarray:
+        """[n, 3*D] :meth:`block` of each vehicle's ``crossing``; zeros where it has none."""
+        out = np.zeros((len(crossing.valid), self.block_dim), np.float32)
+        i = np.flatnonzero(crossing.valid)
+        if len(i):
+            out[i] = self.block(snap, crossing.intersection[i], crossing.direction[i])
+        return out
 
-        Vehicles with no controlled crossing left (or no longer in the network) get zero
-        rows. Returns ``obs`` [n, obs_dim] float32, ``intersection``, ``direction``,
-        ``passage`` (crossing index along the route), ``w_own`` (normalized waiting of the
-        own direction), ``w_other_max`` (the largest normalized waiting of the other
-        directions of that intersection, 0 if none), ``down_intersection`` (-1 if none)
-        and ``p_down`` (RV share there, NaN if none or empty).
-        """
+    def crossings(self, engine, vehicles: np.ndarray) -> tuple[Crossing, Crossing]:
+        """The next controlled crossing of each vehicle, and the one after it (downstream)."""
         v = np.asarray(vehicles, np.int64)
-        n = len(v)
         r = self.routes
-        obs = np.zeros((n, self.obs_dim), np.float32)
         x = engine.xing[v]
         has = (engine.state[v] == 1) & (x < engine.xing_end[v])
         xi = np.where(has, x, 0)
         inter_idx = np.where(has, r.xing_ctrl[xi] if len(r.xing_ctrl) else -1, -1).astype(np.int64)
         own = np.where(has, r.xing_dir[xi] if len(r.xing_dir) else -1, -1).astype(np.int64)
-        hv = np.flatnonzero(has)
-        if len(hv):
-            obs[hv, : self.block_dim] = self.block(snap, inter_idx[hv], own[hv])
         x2 = x + 1
         has2 = has & (x2 < engine.xing_end[v])
         x2i = np.where(has2, x2, 0)
         down = np.where(has2, r.xing_ctrl[x2i] if len(r.xing_ctrl) else -1, -1).astype(np.int64)
         down_dir = np.where(has2, r.xing_dir[x2i] if len(r.xing_dir) else -1, -1).astype(np.int64)
-        if self.obs_type == "NARL":
-            h2 = np.flatnonzero(has2)
-            if len(h2):
-                obs[h2, self.block_dim:] = self.block(snap, down[h2], down_dir[h2])
-        w_own = np.where(has, snap.features[np.maximum(own, 0), 1] if self.n_dirs_total else 0.0, 0.0)
-        p_down = np.where(has2, snap.rv_share[np.maximum(down, 0)] if self.inter.n else np.nan, np.nan)
+        return Crossing(has, inter_idx, own), Crossing(has2, down, down_dir)
+
+    def _rows(self, engine, snap: Snapshot, vehicles: np.ndarray, here: Crossing, down: Crossing,
+              obs: np.ndarray) -> dict[str, np.ndarray]:
+        """:meth:`observe`'s result around the rows ``obs`` (local block first)."""
+        v = np.asarray(vehicles, np.int64)
+        n = len(v)
+        own = here.direction
+        w_own = np.where(here.valid, snap.features[np.maximum(own, 0), 1] if self.n_dirs_total else 0.0, 0.0)
+        p_down = np.where(down.valid, snap.rv_share[np.maximum(down.intersection, 0)] if self.inter.n else np.nan, np.nan)
         # the local block holds every direction of the intersection, own first; padding is 0
         w_other = obs[:, N_FEATURES + 1: self.block_dim: N_FEATURES]
         w_other_max = w_other.max(axis=1) if w_other.shape[1] else np.zeros(n, np.float32)
-        passage = x - r.xing_ptr[engine.route[v]]
-        return {"obs": obs, "intersection": inter_idx.astype(np.int32), "direction": own.astype(np.int32),
+        passage = engine.xing[v] - self.routes.xing_ptr[engine.route[v]]
+        return {"obs": obs, "intersection": here.intersection.astype(np.int32), "direction": own.astype(np.int32),
                 "passage": passage.astype(np.int32), "w_own": w_own.astype(np.float64),
                 "w_other_max": w_other_max.astype(np.float64),
-                "down_intersection": down.astype(np.int32), "p_down": p_down.astype(np.float64)}
+                "down_intersection": down.intersection.astype(np.int32), "p_down": p_down.astype(np.float64)}
 
     def describe(self) -> list[str]:
         """Names of the observation entries, in order (for docs and debugging)."""
         names = []
-        blocks = ("local", "downstream") if self.obs_type == "NARL" else ("local",)
-        for b in blocks:
+        for b in self.blocks:
             for k in range(self.max_dirs):
                 d = "own" if k == 0 else f"ccw{k}"
                 names += [f"{b}.{d}.{f}" for f in FEATURE_NAMES]
         return names
+
+
+class LocalObservation(ObservationBuilder):
+    """``LocalRL``: the direction summaries of the RV's own intersection (Wang et al.)."""
+
+    name = "LocalRL"
+    blocks = ("local",)
+    neighbor_weight = 0.0  # the single-intersection baseline has no neighbor term
+
+    def observe(self, engine, snap: Snapshot, vehicles: np.ndarray) -> dict[str, np.ndarray]:
+        here, down = self.crossings(engine, vehicles)
+        return self._rows(engine, snap, vehicles, here, down, self.crossing_block(snap, here))
+
+
+class NarlObservation(ObservationBuilder):
+    """``NARL``: the local block, then the same block of the downstream controlled intersection."""
+
+    name = "NARL"
+    blocks = ("local", "downstream")
+    neighbor_weight = 1.0
+
+    def observe(self, engine, snap: Snapshot, vehicles: np.ndarray) -> dict[str, np.ndarray]:
+        here, down = self.crossings(engine, vehicles)
+        obs = np.hstack([self.crossing_block(snap, here), self.crossing_block(snap, down)])
+        return self._rows(engine, snap, vehicles, here, down, obs)
+
+
+#: observation type name -> class
+OBSERVATIONS: dict[str, type[ObservationBuilder]] = {c.name: c for c in (NarlObservation, LocalObservation)}
+
+
+def observation_factory(obs_type: str, graph, inter, routes, **kwargs) -> ObservationBuilder:
+    """The observation type named ``obs_type`` (a key of :data:`OBSERVATIONS`) on a compiled
+    scenario variant; ``kwargs`` as :class:`ObservationBuilder`."""
+    if obs_type not in OBSERVATIONS:
+        raise ValueError(f"unknown observation type {obs_type!r}; known: {', '.join(OBSERVATIONS)}")
+    return OBSERVATIONS[obs_type](graph, inter, routes, **kwargs)

@@ -31,12 +31,22 @@ giving a starved minor road a gap, so a learner has no reason to; ``'net'`` pays
 that (Go iff ``2 w_own > w_other`` for a myopic agent) and, unlike ``+-(w_own - w_other)``,
 has no all-Stop fixed point (when every direction waits alike a Go still beats a Stop).
 See ``tests/test_smoke_training.py`` for what each learns on a congested grid.
+
+:class:`NarlReward` holds these settings: its components come back by name
+(:data:`COMPONENTS`), and :meth:`NarlReward.total` weights them by config (``R_local`` and
+``R_conflict`` 1, ``R_neighbor`` ``alpha``; the conflict penalty is in ``R_conflict``).
 """
 from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Mapping
 
 import numpy as np
 
 from ..semantics import GO
+
+#: the reward components, by name, in the order they are summed
+COMPONENTS = ("R_local", "R_conflict", "R_neighbor")
 
 
 def decision_components(action: np.ndarray, w_own: np.ndarray, p_down: np.ndarray, has_down: np.ndarray,
@@ -64,3 +74,46 @@ def conflict_component(conflict: np.ndarray, penalty: float = 1.0) -> np.ndarray
 
 def total_reward(r_local, r_conflict, r_neighbor, alpha: float) -> np.ndarray:
     return np.asarray(r_local) + np.asarray(r_conflict) + alpha * np.asarray(r_neighbor)
+
+
+@dataclass(frozen=True)
+class NarlReward:
+    """The reward settings of one env (config ``reward``; see the module doc)."""
+
+    weights: Mapping[str, float]  # component name -> weight
+    p_target: float
+    p_empty: float | None = None
+    conflict_penalty: float = 1.0
+    local_waiting: str = "own"
+
+    @classmethod
+    def from_config(cls, reward: Mapping, rv_rate: float, default_alpha: float) -> "NarlReward":
+        """From config ``reward``; ``alpha`` None is ``default_alpha`` (the observation type's)."""
+        alpha = float(reward["alpha"]) if reward["alpha"] is not None else float(default_alpha)
+        p_target = float(reward["p_target"]) if reward["p_target"] is not None else float(rv_rate)
+        return cls({"R_local": 1.0, "R_conflict": 1.0, "R_neighbor": alpha}, p_target, reward["p_empty"],
+                   float(reward["conflict_penalty"]), reward["local_waiting"])
+
+    @property
+    def alpha(self) -> float:
+        return self.weights["R_neighbor"]
+
+    def decision(self, actions: np.ndarray, rows: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """``R_local`` and ``R_neighbor`` (unweighted) of decisions on observation rows
+        (:meth:`ObservationBuilder.observe`), known at decision time."""
+        cost = rows["w_other_max"] if self.local_waiting == "net" else None
+        r_local, r_neighbor = decision_components(actions, rows["w_own"], rows["p_down"], rows["down_intersection"] >= 0,
+                                                  self.p_target, self.p_empty, w_go_cost=cost)
+        return {"R_local": r_local, "R_neighbor": r_neighbor}
+
+    def entry(self, conflict: np.ndarray) -> dict[str, np.ndarray]:
+        """``R_conflict`` of decisions whose junction entry was (True) or was not a conflict."""
+        return {"R_conflict": conflict_component(conflict, self.conflict_penalty)}
+
+    def total(self, components: Mapping[str, np.ndarray]) -> np.ndarray:
+        """The weighted sum of the :data:`COMPONENTS`, in that order."""
+        out = None
+        for name in COMPONENTS:
+            term = self.weights[name] * np.asarray(components[name])
+            out = term if out is None else out + term
+        return out
