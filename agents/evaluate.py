@@ -103,14 +103,8 @@ def run_one(args: EvalArgs, method: str, seed: int) -> dict:
 
         mode = {"hv_signalized": "signal", "hv_unsignalized": "priority"}.get(method, "rv")
         rv = 0.0 if method in BASELINES else args.rv_rate
-        if args.backend == "sumo":
-            from ..validation.sumo_backend import make_sumo_engine
-
-            eng = make_sumo_engine(args.scenario, duration=args.duration, seed=seed, rv_rate=rv,
-                                   demand_scale=args.demand_scale, junction_mode=mode, measure_start=warmup)
-        else:
-            eng = make_engine(args.scenario, duration=args.duration, seed=seed, rv_rate=rv,
-                              demand_scale=args.demand_scale, junction_mode=mode, measure_start=warmup)
+        eng = make_engine(args.scenario, duration=args.duration, seed=seed, rv_rate=rv, demand_scale=args.demand_scale,
+                          backend=args.backend, junction_mode=mode, measure_start=warmup)
         eng.run(make_controller(method) if method in RULES else None)
         summary = eng.metrics.summary()
         if hasattr(eng, "close"):

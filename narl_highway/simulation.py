@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+from .backends import create_engine
 from .demand import Departures, generate_departures
 from .engine.config import EngineConfig
 from .engine.core import Engine
@@ -28,9 +29,11 @@ def prepare_run(scenario: Scenario | str, departures: Departures | None = None, 
 
 
 def make_engine(scenario: Scenario | str, departures: Departures | None = None, config: EngineConfig | None = None,
-                duration: float = 1500.0, seed: int = 0, rv_rate: float = 0.0, demand_scale: float = 1.0, **overrides) -> Engine:
-    """An engine on the network variant that matches the junction mode (signal -> signalized)."""
+                duration: float = 1500.0, seed: int = 0, rv_rate: float = 0.0, demand_scale: float = 1.0, *,
+                backend: str = "light", **overrides) -> Engine:
+    """An engine of ``backend`` (:mod:`narl_highway.backends`) on the network variant that
+    matches the junction mode (signal -> signalized); ``seed`` draws the departures (and
+    is SUMO's seed)."""
     scenario, departures, config, v = prepare_run(scenario, departures, config, duration, seed, rv_rate, demand_scale,
                                                   **overrides)
-    return Engine(scenario.lane_graph(v), scenario.intersections(v), scenario.routes(v), departures, config,
-                  duration=departures.duration)
+    return create_engine(backend, scenario, v, departures, config, departures.duration, seed)

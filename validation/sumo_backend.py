@@ -7,10 +7,10 @@ every figure (DESIGN.md section 3):
 - :class:`SumoEngine` subclasses :class:`~narl_highway.engine.core.Engine`. Its
   constructor builds the same per-vehicle arrays (slot = departure index), the same
   :class:`~narl_highway.engine.metrics.MetricsRecorder` and the same static lookups.
-  ``Engine.step`` and ``Engine.run`` are used unchanged: they call ``_insert`` and
-  ``_advance``, which this class overrides (``_insert`` sends the RV commands to SUMO,
-  makes one ``simulationStep`` and mirrors SUMO's vehicles into the arrays; ``_advance``
-  publishes the junction entries of that step). Decision requests
+  ``Engine.step`` and ``Engine.run`` are used unchanged: the movement of a step is one
+  hook, ``Engine._move``, which this class replaces with SUMO's step (send the RV
+  commands, one ``simulationStep``, mirror SUMO's vehicles into the arrays and publish
+  the junction entries of that step in ``last_entries``). Decision requests
   (``Engine._compute_requests``), waiting per passage and queue waiting
   (``MetricsRecorder.record_step``), conflicts, passages and RV release
   (``Engine._on_junction_entry``, fed with the junction entries seen in SUMO), line
@@ -83,7 +83,7 @@ from narl_highway.semantics import GO, STOP, VehicleType
 
 from .sumo_runtime import SumoSimulationError, SumoUnavailableError, check_sumo, sumo_command
 
-__all__ = ["SumoEngine", "SumoBackendError", "SumoMetricsRecorder", "SumoVehicleType", "make_sumo_engine",
+__all__ = ["SumoEngine", "SumoBackendError", "SumoMetricsRecorder", "SumoVehicleType", "sumo_engine", "make_sumo_engine",
            "run_sumo_summary", "run_sumo_summary_isolated",
            "SPEED_MODE_DEFAULT", "SPEED_MODE_GO"]
 
@@ -227,7 +227,6 @@ class SumoEngine(Engine):
         self._sent_cmd = np.full(n, NO_COMMAND, np.int8)  # last command translated into SUMO
         self._go_until_k = np.full(n, -1, np.int32)  # speed mode 39 until k exceeds this (-1: mode 31)
         self._in_teleport = np.zeros(n, bool)
-        self._stash_entries = None
         # links by (from lane, to lane), and a canonical link per route junction (flat index)
         key = g.link_from_lane.astype(np.int64) * g.n_lanes + g.link_to_lane
         ok = (g.link_from_lane >= 0) & (g.link_to_lane >= 0)
@@ -389,7 +388,7 @@ class SumoEngine(Engine):
             raise EngineError("the SUMO simulation is closed; start a new SumoEngine to run again")
         super().step(vehicles, actions)
 
-    def _insert(self) -> None:
+    def _move(self) -> None:
         """One SUMO step: send the RV commands, ``simulationStep``, mirror the result."""
         if self._rv_mode:
             self._send_commands()
@@ -405,12 +404,6 @@ class SumoEngine(Engine):
         except self._exc_types as exc:
             self._fail(f"reading the state after step {self.step_index + 1}", exc)
         self.mirror_wall_s += time.perf_counter() - t1
-
-    def _advance(self, act: np.ndarray) -> None:
-        """Publish the junction entries of the step (the movement was SUMO's, in ``_insert``)."""
-        if self._stash_entries is not None:
-            self.last_entries = self._stash_entries
-            self._stash_entries = None
 
     def _mirror(self) -> None:
         sim, g, r = self._sim, self.graph, self.routes
@@ -531,7 +524,6 @@ class SumoEngine(Engine):
                 ent_v.append(v)
                 ent_j.append(np.full(len(v), rnd))
                 ent_link.append(lo)
-        self._stash_entries = None
         if ent_v:
             ev, ej, el = np.concatenate(ent_v), np.concatenate(ent_j), np.concatenate(ent_link)
             parts = []
@@ -539,7 +531,7 @@ class SumoEngine(Engine):
                 m = ej == rnd
                 self._on_junction_entry(ev[m], el[m])
                 parts.append(self.last_entries)
-            self._stash_entries = parts[0] if len(parts) == 1 else {
+            self.last_entries = parts[0] if len(parts) == 1 else {
                 key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
             self._sent_cmd[ev] = NO_COMMAND
         # -- RVs released with speed mode 39: back to 31 on the edge after the junction ----------
@@ -757,6 +749,14 @@ def _route_links(g: LaneGraph, r: CompiledRoutes) -> np.ndarray:
     return out
 
 
+def sumo_engine(scenario, variant: str, departures: Departures, config: EngineConfig, duration: float, seed: int = 0,
+                **options) -> SumoEngine:
+    """The ``sumo`` backend (:mod:`narl_highway.backends`): a :class:`SumoEngine` on the
+    scenario's net ``variant``; ``seed`` is SUMO's ``--seed``, ``options`` its keyword arguments."""
+    return SumoEngine(scenario.lane_graph(variant), scenario.intersections(variant), scenario.routes(variant), departures,
+                      config, duration=duration, net_path=scenario.net_path(variant), seed=seed, **options)
+
+
 def make_sumo_engine(scenario, departures: Departures | None = None, config: EngineConfig | None = None,
                      duration: float = 1500.0, seed: int = 0, rv_rate: float = 0.0, demand_scale: float = 1.0, *,
                      sumo_seed: int | None = None, use_traci: bool = False, time_to_teleport: float = -1.0,
@@ -770,11 +770,9 @@ def make_sumo_engine(scenario, departures: Departures | None = None, config: Eng
 
     scenario, departures, config, v = prepare_run(scenario, departures, config, duration, seed, rv_rate, demand_scale,
                                                   **config_overrides)
-    return SumoEngine(scenario.lane_graph(v), scenario.intersections(v), scenario.routes(v), departures, config,
-                      duration=departures.duration, net_path=scenario.net_path(v),
-                      seed=seed if sumo_seed is None else sumo_seed, use_traci=use_traci,
-                      time_to_teleport=time_to_teleport, time_to_impatience=time_to_impatience,
-                      sumo_extra=sumo_extra, work_dir=work_dir, idm_stepping=idm_stepping)
+    return sumo_engine(scenario, v, departures, config, departures.duration, seed if sumo_seed is None else sumo_seed,
+                       use_traci=use_traci, time_to_teleport=time_to_teleport, time_to_impatience=time_to_impatience,
+                       sumo_extra=sumo_extra, work_dir=work_dir, idm_stepping=idm_stepping)
 
 
 def run_sumo_summary(scenario, controller=None, **make_kwargs) -> dict[str, Any]:

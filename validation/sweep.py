@@ -171,14 +171,9 @@ def _run_rule(scenario, controller, backend, seed, scale, duration, measure_star
     mode, uses_rv, rule = RULE_CONTROLLERS[controller]
     kw = dict(duration=duration, seed=seed, rv_rate=rv_rate if uses_rv else 0.0, demand_scale=scale,
               junction_mode=mode, measure_start=measure_start)
-    if backend == "sumo":
-        from .sumo_backend import make_sumo_engine
+    from narl_highway.simulation import make_engine
 
-        eng = make_sumo_engine(scenario, **kw)
-    else:
-        from narl_highway.simulation import make_engine
-
-        eng = make_engine(scenario, **kw)
+    eng = make_engine(scenario, backend=backend, **kw)
     try:
         t0 = time.perf_counter()
         eng.run(make_controller(rule) if rule else None)

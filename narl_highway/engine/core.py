@@ -151,11 +151,8 @@ class Engine:
             raise EngineError(f"the run is finished (t = {self.time:g} s of {self.duration:g} s); reset to run again")
         if vehicles is not None:
             self._apply_commands(vehicles, actions)
-        self.last_entries = _empty_entries()  # before _insert: the SUMO backend steps SUMO there
-        self._insert()
-        act = self.active
-        if len(act):
-            self._advance(act)
+        self.last_entries = _empty_entries()
+        self._move()
         self.time = (self.step_index + 1) * self.dt
         self.step_index += 1
         act = self.active
@@ -173,6 +170,15 @@ class Engine:
                 progress(self)
 
     # ================================================================================
+    def _move(self) -> None:
+        """The movement of one step: insertions, then driving (IDM, lane transitions and
+        junction entries). Runs before the clock advances; another backend (SUMO) replaces
+        this whole step with its own and publishes the entries in ``last_entries``."""
+        self._insert()
+        act = self.active
+        if len(act):
+            self._advance(act)
+
     def _apply_commands(self, vehicles, actions) -> None:
         vehicles = np.asarray(vehicles, dtype=np.int64).reshape(-1)
         actions = np.asarray(actions).reshape(-1)

@@ -73,6 +73,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from ..backends import create_engine
 from ..semantics import GO, STOP
 from .config import JUNCTION_MODES, ConfigError, engine_overrides, merge_config, validate_config
 from .observation import observation_factory
@@ -158,7 +159,7 @@ class NarlEnv(gym.Env):
         """All settings, with units. Override any subset (nested dicts merge)."""
         return {
             "scenario": None,  # scenario name ('colorado_springs', 'grid-3x3'), folder path, or Scenario object
-            "backend": "light",  # 'light' (the vectorized engine); 'sumo' is reserved for the validation backend
+            "backend": "light",  # 'light' (the vectorized engine) | 'sumo' (libsumo; narl_highway.backends)
             "junction_mode": "rv",  # 'signalized' | 'unsignalized' | 'rv' (RVs decide Stop/Go)
             "rv_rate": 0.6,  # share of RVs among departures, [0, 1]
             "demand_scale": 1.0,  # multiplies every route rate of the scenario's demand
@@ -276,26 +277,16 @@ class NarlEnv(gym.Env):
 
     def _reset(self, departures=None) -> None:
         """Hook: build the engine and the per-episode state."""
-        from ..engine.core import Engine
         from ..simulation import make_departures
 
         c = self.config
         if departures is None:
             departures = make_departures(self.scenario, float(c["duration"]), self.episode_seed, float(c["rv_rate"]),
                                          float(c["demand_scale"]))
-        if c["backend"] == "sumo":
-            # libsumo runs one simulation per process: close the previous episode's first
-            from ..validation.sumo_backend import SumoEngine
-
-            if self.engine is not None and hasattr(self.engine, "close"):
-                self.engine.close()
-            variant = self._engine_config.net_variant
-            self.engine = SumoEngine(self.graph, self.inter, self.routes, departures, self._engine_config,
-                                     duration=float(c["duration"]), net_path=self.scenario.net_path(variant),
-                                     seed=self.episode_seed)
-        else:
-            self.engine = Engine(self.graph, self.inter, self.routes, departures, self._engine_config,
-                                 duration=float(c["duration"]))
+        if self.engine is not None and hasattr(self.engine, "close"):
+            self.engine.close()  # libsumo runs one simulation per process: the previous episode's first
+        self.engine = create_engine(c["backend"], self.scenario, self._engine_config.net_variant, departures,
+                                    self._engine_config, float(c["duration"]), self.episode_seed)
         n = len(departures)
         self._has_rvs = bool(self.engine.is_rv.any())  # without RVs there is nothing to skip to
         self._req_cache = (-1, None)

@@ -20,13 +20,13 @@ import dataclasses
 import math
 from pathlib import Path
 
+from ..backends import backend_names
 from .observation import OBSERVATIONS
 
 #: keys whose value is a dict with free sub-keys (validated elsewhere)
 FREEFORM = frozenset({"engine"})
 
 OBSERVATION_TYPES = tuple(OBSERVATIONS)
-BACKENDS = ("light", "sumo")
 #: env junction modes -> engine junction modes (engine names accepted as aliases)
 JUNCTION_MODES = {"signalized": "signal", "unsignalized": "priority", "rv": "rv",
                   "signal": "signal", "priority": "priority"}
@@ -100,8 +100,8 @@ def validate_config(cfg: dict) -> None:
     sc = cfg["scenario"]
     if not (sc is None or isinstance(sc, (str, Path)) or _is_scenario_like(sc)):
         raise ConfigError(f"config key 'scenario' must be a scenario name, a folder path or a Scenario, got {sc!r}")
-    if cfg["backend"] not in BACKENDS:
-        raise ConfigError(f"config key 'backend' must be one of {BACKENDS}, got {cfg['backend']!r}")
+    if cfg["backend"] not in backend_names():
+        raise ConfigError(f"config key 'backend' must be one of {backend_names()}, got {cfg['backend']!r}")
     if cfg["junction_mode"] not in JUNCTION_MODES:
         raise ConfigError(f"config key 'junction_mode' must be one of ('signalized', 'unsignalized', 'rv'), "
                           f"got {cfg['junction_mode']!r}")
