@@ -112,8 +112,12 @@ def checkpoint_metadata(env, args: TrainArgs) -> dict:
 
 def train(args: TrainArgs, progress: bool = True) -> dict:
     import torch
-    from torch.utils.tensorboard import SummaryWriter
     from tqdm import tqdm
+
+    from ..extras import require
+
+    require("tensorboard", "training (its TensorBoard scalars)")
+    from torch.utils.tensorboard import SummaryWriter
 
     from .nstep import NStepAccumulator
     from .rainbow import RainbowAgent, resolve_device

@@ -10,6 +10,7 @@ from typing import Optional
 import numpy as np
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="narl_highway: mixed human/robot traffic on city networks.")
@@ -19,8 +20,18 @@ console = Console()
 
 
 def _fail(msg: str) -> None:
-    console.print(f"[bold red]error:[/] {msg}")
+    console.print(f"[bold red]error:[/] {escape(msg)}")  # escaped: a message's [...] is text, not markup
     raise typer.Exit(2)
+
+
+def _need(extra: str, what: str) -> None:
+    """A clear error before any work when an optional dependency of ``what`` is missing."""
+    from .extras import MissingExtraError, check_extra
+
+    try:
+        check_extra(extra, what)
+    except MissingExtraError as exc:
+        _fail(str(exc))
 
 
 def _load(name: str):
@@ -207,6 +218,7 @@ def render(
     seed: int = 0,
 ):
     """Write a video of a rollout (every simulation sub-step is a frame: true speed)."""
+    _need("render", "narl render")
     from .rendering.video import render_rollout
 
     ctrl = controller
@@ -262,6 +274,7 @@ def train(
     demand_scale: float = typer.Option(1.0, help="multiplies every route rate of the scenario's demand"),
 ):
     """Train one Rainbow DQN policy shared by all RVs; TensorBoard scalars under run_dir/tb."""
+    _need("train", "narl train")
     from .agents.config import RainbowConfig
     from .agents.train import TrainArgs, train as run_train
 

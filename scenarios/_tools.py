@@ -50,7 +50,8 @@ def sumo_tool(name: str) -> str:
             return str(cand)
     raise FileNotFoundError(
         f"SUMO tool {name!r} not found (searched PATH, {Path(sys.executable).parent}, $SUMO_HOME/bin, "
-        "the eclipse-sumo package); install eclipse-sumo or put SUMO's bin directory on PATH"
+        "the eclipse-sumo package); install it with `pip install \"narl_highway[sumo]\"` or put SUMO's bin "
+        "directory on PATH"
     )
 
 
@@ -154,9 +155,9 @@ def replace_dir_atomically(tmp_dir: Path, out_dir: Path) -> None:
 
 def read_net(path: Path, **kwargs):
     """``sumolib.net.readNet`` (plain or gzipped file)."""
-    import sumolib
+    from narl_highway.extras import require
 
-    return sumolib.net.readNet(str(path), **kwargs)
+    return require("sumolib.net", "reading a SUMO net").readNet(str(path), **kwargs)
 
 
 def route_problems(net, routes: Iterable[Sequence[str]], route_ids: Sequence[str] | None = None) -> list[str]:

@@ -100,7 +100,7 @@ def check_sumo(use_traci: bool = False, binary: str | None = None) -> str:
             import libsumo
         except ImportError as exc:
             raise SumoUnavailableError(
-                f"libsumo cannot be imported ({exc}); install it with `pip install libsumo` "
+                f"libsumo cannot be imported ({exc}); install it with `pip install \"narl_highway[sumo]\"` "
                 "(or use use_traci=True with a sumo binary)"
             ) from exc
         try:
@@ -114,7 +114,8 @@ def check_sumo(use_traci: bool = False, binary: str | None = None) -> str:
     try:
         import traci  # noqa: F401
     except ImportError as exc:
-        raise SumoUnavailableError(f"traci cannot be imported ({exc}); install it with `pip install traci`") from exc
+        raise SumoUnavailableError(f"traci cannot be imported ({exc}); install it with "
+                                   "`pip install \"narl_highway[sumo]\"`") from exc
     exe = binary or find_sumo_binary("sumo")
     try:
         proc = subprocess.run([exe, "--version"], capture_output=True, text=True, timeout=60)

@@ -23,7 +23,9 @@ import functools
 
 import numpy as np
 from gymnasium import spaces
-from pettingzoo.utils.env import ParallelEnv
+from ..extras import require
+
+ParallelEnv = require("pettingzoo.utils.env", "NarlParallelEnv").ParallelEnv
 
 from .base import NO_ACTION, NarlEnv
 

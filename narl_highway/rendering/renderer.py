@@ -27,6 +27,8 @@ import os
 
 import numpy as np
 
+from ..extras import require
+
 from .geometry import LaneGeometry
 
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
@@ -64,9 +66,8 @@ def _darken(c, f=0.55):
 class NetworkRenderer:
     def __init__(self, graph, inter, width: int = 720, height: int = 720, view: str = "network", intersection=None,
                  zoom_radius: float = 60.0, overlay: bool = True, vehicle_graphics: str = "auto", zone_length: float = 30.0):
-        import pygame
-
-        from highway_env.road.graphics import WorldSurface
+        pygame = require("pygame", "rendering")
+        WorldSurface = require("highway_env.road.graphics", "rendering").WorldSurface
 
         self._pg = pygame
         if not pygame.font.get_init():
@@ -229,7 +230,7 @@ class NetworkRenderer:
         stopped = engine.speed[act] < engine.config.waiting_speed
         cmd = engine.rv_cmd[act] if engine.config.junction_mode == "rv" else np.full(len(act), -1)
         if self.vehicle_graphics == "highway_env":
-            from highway_env.vehicle.graphics import VehicleGraphics
+            VehicleGraphics = require("highway_env.vehicle.graphics", "rendering").VehicleGraphics
 
             while len(self._sprites) < len(act):
                 self._sprites.append(_Sprite())

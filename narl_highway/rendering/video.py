@@ -51,7 +51,9 @@ def _controller_setup(controller):
 
 
 def _writer(out_path: Path, fps: float):
-    import imageio.v2 as iio
+    from ..extras import require
+
+    iio = require("imageio.v2", "writing a video")
 
     suffix = out_path.suffix.lower()
     if suffix == ".mp4":
