@@ -12,6 +12,7 @@ from typing import Optional
 import numpy as np
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="narl_highway: mixed human/robot traffic on city networks.")
@@ -21,7 +22,7 @@ console = Console()
 
 
 def _fail(msg: str) -> None:
-    console.print(f"[bold red]error:[/] {msg}")
+    console.print(f"[bold red]error:[/] {escape(msg)}")  # escaped: a message's [...] is text, not markup
     raise typer.Exit(2)
 
 
@@ -54,6 +55,16 @@ def _warnings_as_lines():
         yield
     finally:
         warnings.showwarning = previous
+
+
+def _need(extra: str, what: str) -> None:
+    """A clear error before any work when an optional dependency of ``what`` is missing."""
+    from .extras import MissingExtraError, check_extra
+
+    try:
+        check_extra(extra, what)
+    except MissingExtraError as exc:
+        _fail(str(exc))
 
 
 def _load(name: str):
@@ -263,6 +274,7 @@ def render(
     seed: int = 0,
 ):
     """Write a video of a rollout at true speed: it lasts duration / speed s and shows start .. start + duration s."""
+    _need("render", "narl render")
     from .rendering.video import check_output, render_rollout
 
     try:
@@ -327,6 +339,7 @@ def train(
     demand_scale: float = typer.Option(1.0, help="multiplies every route rate of the scenario's demand"),
 ):
     """Train one Rainbow DQN policy shared by all RVs; TensorBoard scalars under run_dir/tb."""
+    _need("train", "narl train")
     from .agents.config import RainbowConfig
     from .agents.train import TrainArgs, train as run_train
 

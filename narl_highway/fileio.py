@@ -48,12 +48,3 @@ def atomic_write_csv(path: str | os.PathLike, header: Sequence[str], rows: Itera
     w.writerow(header)
     w.writerows(rows)
     return atomic_write_text(path, buf.getvalue())
-
-
-def read_csv(path: str | os.PathLike) -> list[dict[str, str]]:
-    """The rows of a CSV as dicts of strings; [] when the file does not exist yet."""
-    path = Path(path)
-    if not path.exists():
-        return []
-    with open(path, newline="") as fh:
-        return list(csv.DictReader(fh))

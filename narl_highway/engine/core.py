@@ -163,11 +163,8 @@ class Engine:
         checking = self.config.check_invariants and self.moves_vehicles
         before = StepSnapshot.take(self) if checking else None
         self.forced_now = np.zeros(0, np.int64)
-        self.last_entries = _empty_entries()  # before _insert: the SUMO backend steps SUMO there
-        self._insert()
-        act = self.active
-        if len(act):
-            self._advance(act)
+        self.last_entries = _empty_entries()
+        self._move()
         self.time = (self.step_index + 1) * self.dt
         self.step_index += 1
         act = self.active
@@ -187,6 +184,15 @@ class Engine:
                 progress(self)
 
     # ================================================================================
+    def _move(self) -> None:
+        """The movement of one step: insertions, then driving (IDM, lane transitions and
+        junction entries). Runs before the clock advances; another backend (SUMO) replaces
+        this whole step with its own and publishes the entries in ``last_entries``."""
+        self._insert()
+        act = self.active
+        if len(act):
+            self._advance(act)
+
     def _apply_commands(self, vehicles, actions) -> None:
         vehicles = np.asarray(vehicles, dtype=np.int64).reshape(-1)
         actions = np.asarray(actions).reshape(-1)

@@ -35,6 +35,8 @@ import os
 
 import numpy as np
 
+from ..extras import require
+
 from .geometry import LaneGeometry
 from .interpolation import Frame, Interpolator, Snapshot
 from .labels import marker_boxes, place_labels
@@ -77,9 +79,8 @@ def _darken(c, f=0.55):
 class NetworkRenderer:
     def __init__(self, graph, inter, width: int = 720, height: int = 720, view: str = "network", intersection=None,
                  zoom_radius: float = 60.0, overlay: bool = True, vehicle_graphics: str = "auto", zone_length: float = 30.0):
-        import pygame
-
-        from highway_env.road.graphics import WorldSurface
+        pygame = require("pygame", "rendering")
+        WorldSurface = require("highway_env.road.graphics", "rendering").WorldSurface
 
         self._pg = pygame
         if not pygame.font.get_init():
@@ -294,7 +295,7 @@ class NetworkRenderer:
         xy, heading, px = frame.xy[vis], frame.heading[vis], px[vis]
         rv, stopped, cmd, lengths = frame.is_rv[vis], frame.stopped[vis], frame.cmd[vis], frame.length[vis]
         if self.vehicle_graphics == "highway_env":
-            from highway_env.vehicle.graphics import VehicleGraphics
+            VehicleGraphics = require("highway_env.vehicle.graphics", "rendering").VehicleGraphics
 
             while len(self._sprites) < len(xy):
                 self._sprites.append(_Sprite())

@@ -94,7 +94,9 @@ def check_output(out_path) -> Path:
 
 
 def _writer(path: Path, fps: float):
-    import imageio.v2 as iio
+    from ..extras import require
+
+    iio = require("imageio.v2", "writing a video")
 
     if path.suffix.lower() == ".mp4":
         return iio.get_writer(str(path), fps=fps, codec="libx264", quality=7, macro_block_size=16,
