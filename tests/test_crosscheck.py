@@ -38,7 +38,7 @@ def test_quick_end_to_end_then_resume_runs_nothing(tmp_path):
     for name in ("results.csv", "report.md", "waiting.png", "per_intersection.png"):
         assert (out / name).stat().st_size > 0
     text = (out / "report.md").read_text()
-    assert "INCOMPLETE" not in text and "## Targets" in text
+    assert "INCOMPLETE" not in text and "## Agreement targets" in text
     for word in AGREEMENT_WORDS:
         assert word in text, word
     rows = cc.read_rows(out / "results.csv")
@@ -82,7 +82,7 @@ def test_failed_sumo_points_give_an_incomplete_report_then_are_retried(tmp_path)
     assert text.startswith("# INCOMPLETE") and "2 of 4 runs are missing" in text
     assert "FCFS, x0.5, seed 0, sumo" in text and "injected SUMO failure" in text
     assert "FCFS, x1, seed 0, sumo" in text and "exited with code 7" in text
-    assert "## Targets" not in text  # no verdict on partial data
+    assert "## Agreement targets" not in text  # no verdict on partial data
     rows = cc.read_rows(out / "results.csv")
     assert sorted(row["status"] for row in rows) == ["failed", "failed", "ok", "ok"]
     assert (out / "waiting.png").exists()

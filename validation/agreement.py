@@ -6,7 +6,7 @@ points (waiting, and the fair-accounting figures: passages, arrivals, total time
 Kendall tau of the controller ranking at each scale, the ratio light/SUMO per point, the
 Pearson r of per-intersection waiting pooled over points, the throughput ratio
 (arrivals light/SUMO) and the wall-clock ratio of the two backends (:func:`agreement`).
-Targets (issue 5): the same controller ranking at every scale, Spearman >= 0.9 on
+Agreement targets: the same controller ranking at every scale, Spearman >= 0.9 on
 waiting, and every HV-only point within a factor 1.5. Beside the ranking target,
 :func:`controller_pairs` says which pairs of controllers each backend can order at all
 with the seeds run (a paired t-interval of their waiting difference that excludes 0), so
@@ -28,7 +28,7 @@ __all__ = ["SPEARMAN_TARGET", "HV_FACTOR_TARGET", "AGREEMENT_METRICS", "PAIR_CON
            "ok_runs", "seed_waiting", "aggregate", "agreement", "controller_pairs", "pair_summary", "disjoint_set_pairs",
            "seed_set_reproducibility", "spearman", "kendall", "pearson", "ratio", "finite_pairs"]
 
-#: Agreement targets of issue 5.
+#: Agreement targets (docs/fidelity.md).
 SPEARMAN_TARGET = 0.9
 HV_FACTOR_TARGET = 1.5
 #: Metrics compared between the backends in the agreement table: key, label, format.

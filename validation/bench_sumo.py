@@ -6,10 +6,8 @@ of departures (HVs only), replays it in a spawned libsumo process and returns th
 statistics (:func:`.replay.replay_departures`): vehicle-updates per second, wall time,
 inserted / arrived / still queued, teleports and collisions.
 
-Inputs, when not given: the scenario files ``scenarios/colorado_springs/`` (
-``signalized.net.xml.gz``, ``demand.csv``); if those do not exist, the original
-reference files in ``REFERENCE_DIR`` (``colorado.net.xml`` and a demand table derived
-from ``colorado_1000s_3333v.rou.xml``: one row per distinct route, rate = count / 1000 s).
+Inputs, when not given: the shipped scenario files ``scenarios/colorado_springs/``
+(``signalized.net.xml.gz``, ``demand.csv``).
 
 Command line (timings are printed, never asserted; compare them only side by side)::
 
@@ -35,10 +33,6 @@ from .replay import replay_departures, replay_departures_isolated
 __all__ = ["demand_table_from_sumo_routes", "colorado_inputs", "bench_sumo_colorado", "main"]
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
-REFERENCE_DIR = REPO_ROOT.parent / "shared" / "data" / "colorado_springs"
-REFERENCE_NET = REFERENCE_DIR / "colorado.net.xml"
-REFERENCE_ROUTES = REFERENCE_DIR / "colorado_1000s_3333v.rou.xml"
-REFERENCE_HORIZON_S = 1000.0  # the route file covers 1,000 s of demand (its name says so)
 
 
 def _scenario_dir() -> Path:
@@ -68,25 +62,13 @@ def demand_table_from_sumo_routes(route_path: str | os.PathLike, horizon_s: floa
 
 
 def colorado_inputs(work_dir: str | os.PathLike | None = None) -> tuple[Path, Path, str]:
-    """``(net_path, demand_csv, source)`` for the Colorado benchmark.
-
-    The scenario files if both exist; else the reference net and a demand CSV derived
-    from the reference route file, written into ``work_dir`` (default: a new temporary
-    directory, which the caller may delete).
-    """
+    """``(net_path, demand_csv, source)`` for the Colorado benchmark: the shipped scenario
+    files (``work_dir`` is accepted for compatibility and unused)."""
     scen = _scenario_dir()
     net, csv = scen / "signalized.net.xml.gz", scen / "demand.csv"
-    if net.is_file() and csv.is_file():
-        return net, csv, "scenario"
-    if not (REFERENCE_NET.is_file() and REFERENCE_ROUTES.is_file()):
-        raise FileNotFoundError(
-            f"no Colorado inputs: neither {net} + {csv} nor the reference data {REFERENCE_NET} + {REFERENCE_ROUTES} exist"
-        )
-    out = Path(work_dir) if work_dir is not None else Path(tempfile.mkdtemp(prefix="narl-bench-"))
-    out.mkdir(parents=True, exist_ok=True)
-    demand_csv = out / "colorado_demand_from_reference.csv"
-    demand_table_from_sumo_routes(REFERENCE_ROUTES, REFERENCE_HORIZON_S).write_csv(demand_csv)
-    return REFERENCE_NET, demand_csv, "reference (derived from colorado_1000s_3333v.rou.xml)"
+    if not (net.is_file() and csv.is_file()):
+        raise FileNotFoundError(f"no Colorado inputs: {net} and {csv} must both exist (the installed scenario)")
+    return net, csv, "scenario"
 
 
 def bench_sumo_colorado(

@@ -3,7 +3,7 @@
 For every (controller, demand scale, seed) the same realized departure list (one seed
 draws it: :func:`narl_highway.simulation.make_departures`) runs once on the lightweight
 engine and once on libsumo, with the same step length, duration and measurement window
-(DESIGN.md sections 3 and 7; issue 5 items 4 and 5).
+(docs/semantics.md, docs/fidelity.md).
 
 - Controllers: ``hv_signalized`` (all HVs, signals), ``hv_unsignalized`` (all HVs,
   priority rules on the traffic-lights-discarded net), ``fcfs`` and ``always_go`` (rule

@@ -102,7 +102,7 @@ def _targets_section(ag: dict) -> list[str]:
     t = ag["targets"]
     hvf = ag["hv_factors"]
     worst = max(hvf.items(), key=lambda kv: kv[1]) if hvf else None
-    return ["", "## Targets (issue 5)", "", "| target | measured | holds |", "|---|---|---|",
+    return ["", "## Agreement targets", "", "| target | measured | holds |", "|---|---|---|",
             f"| same controller ranking (waiting) at every scale | "
             f"{', '.join(f'x{sc:g}: ' + ('same' if ok else 'differs') for sc, ok in ag['ranking_same'].items())} "
             f"| {_yes(t['ranking'])} |",

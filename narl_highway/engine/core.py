@@ -27,8 +27,9 @@ from ..network.routes import CompiledRoutes
 from ..semantics import GO, STOP
 from .config import EngineConfig
 from .idm import csr_expand, idm_acceleration
-from .kernels import (entry_conflicts, insert_vehicles, junction_blocked, lane_rear_space, link_members, lookahead,
-                      merge_leaders, tl_phases, transitions)
+from .kernels import (Approaches, JunctionDecisions, JunctionRules, JunctionTables, VehicleState, entry_conflicts,
+                      insert_vehicles, junction_blocked, lane_rear_space, link_members, lookahead, merge_leaders,
+                      tl_phases, transitions)
 from .invariants import StepSnapshot, check_step
 from .metrics import MetricsRecorder
 
@@ -120,6 +121,13 @@ class Engine:
         # never hear Go)
         self._lane_in_controlled = g.lane_internal & (
             self._link_ctrl[np.maximum(g.lane_link, 0)] >= 0 if g.n_links else np.zeros(g.n_lanes, bool))
+        # right of way's static tables and rule parameters (kernels.junction_blocked)
+        self._junction_tables = JunctionTables(
+            self._link_ctrl, self._wait_lane, self._link_wait, g.link_length, g.lane_link, g.lane_link_offset,
+            g.foe_ptr, g.foe_link, g.foe_yield, g.foe_cross_self, g.foe_cross_other)
+        self._junction_rules = JunctionRules(
+            float(self.dt), float(c.gap_acceptance), float(c.approach_horizon), bool(c.keep_clear), self._rv_mode,
+            float(c.waiting_speed), c.yield_clearance == "link", float(c.time_to_impatience))
         self.metrics = MetricsRecorder(self)
         self.forced_now = np.zeros(0, np.int64)  # vehicles that made a forced commit in the last step
         self._requests = np.zeros(0, np.int64)
@@ -168,7 +176,9 @@ class Engine:
         self.time = (self.step_index + 1) * self.dt
         self.step_index += 1
         act = self.active
-        self.metrics.record_step(act)
+        zone = self.zone_members(act)
+        self._accumulate_zone_time(zone)
+        self.metrics.record_step(act, zone)
         self._requests = self._compute_requests(act) if self._rv_mode else np.zeros(0, np.int64)
         if checking:
             check_step(self, before)
@@ -233,6 +243,27 @@ class Engine:
         internal = g.lane_internal[lane]
         base = r.edge_start[flat] + np.where(internal, r.edge_len[flat] + g.lane_link_offset[lane], 0.0)
         return base + self.pos[v]
+
+    def in_control_zone(self, v: np.ndarray) -> np.ndarray:
+        """Is each vehicle ``v`` within ``control_zone_length`` m (along its route) before its
+        next controlled stop line? The one zone test (metrics, requests, observations)."""
+        d = self._line_distance(v)
+        return (d <= self.config.control_zone_length) & (d >= -1e-6)
+
+    def zone_members(self, act: np.ndarray | None = None) -> np.ndarray:
+        """The active vehicles (of ``act``) in a control zone on a normal lane: those whose
+        waiting counts (docs/semantics.md)."""
+        act = self.active if act is None else act
+        if len(act) == 0:
+            return act
+        return act[self.in_control_zone(act) & ~self.graph.lane_internal[self.lane[act]]]
+
+    def _accumulate_zone_time(self, zone: np.ndarray) -> None:
+        """The per-vehicle zone clocks, after a step: s waited in the zone, and s held by a Stop."""
+        waiting = zone[self.speed[zone] < self.config.waiting_speed]
+        self.zone_wait[waiting] += self.dt
+        held = waiting[self.is_rv[waiting] & (self.rv_cmd[waiting] == STOP)]
+        self.hold[held] += self.dt
 
     def _line_distance(self, v: np.ndarray) -> np.ndarray:
         """Distance (m) to the next controlled stop line; inf when none is left on the route."""
@@ -385,18 +416,15 @@ class Engine:
 
         The rules are documented on :func:`kernels.junction_blocked`.
         """
-        g, c = self.graph, self.config
+        g = self.graph
         link_sig = self._link_signals()
         mem_ptr, members = link_members(act, self.lane, g.lane_internal, g.lane_link, g.n_links)
+        vehicles = VehicleState(self.lane, self.pos, self.speed, self.accel, self.decel, self.emergency, self.length,
+                                self.min_gap, self.is_rv, self.rv_cmd, self.committed, self.entered_go, self.stand_time)
         return junction_blocked(
-            veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exit_to, app_veh, app_link, app_dist,
-            link_sig, self.lane, self.pos, self.speed, self.accel, self.decel, self.emergency,
-            self.length, self.min_gap, self.is_rv, self.rv_cmd, self.committed, self.entered_go, self._link_ctrl,
-            lane_rear, lane_rear_speed, self._wait_lane, self._link_wait, mem_ptr, members, g.lane_link_offset,
-            g.lane_link, g.foe_ptr,
-            g.foe_link, g.foe_yield, g.foe_cross_self, g.foe_cross_other, g.n_links, self.dt,
-            c.gap_acceptance, c.approach_horizon, c.keep_clear, self._rv_mode, c.waiting_speed,
-            g.link_length, c.yield_clearance == "link", self.stand_time, c.time_to_impatience)
+            JunctionDecisions(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exit_to),
+            Approaches(app_veh, app_link, app_dist), link_sig, lane_rear, lane_rear_speed, mem_ptr, members, vehicles,
+            self._junction_tables, self._junction_rules)
 
     def _link_signals(self) -> np.ndarray:
         """Signal code of every link now; -1 for links without a signal (or not in signal mode)."""
@@ -465,8 +493,7 @@ class Engine:
         if len(rv) == 0:
             return np.zeros(0, np.int64)
         rv = rv[~self._lane_in_controlled[self.lane[rv]]]
-        d = self._line_distance(rv)
-        return rv[(d <= self.config.control_zone_length) & (d >= -1e-6)].astype(np.int64)
+        return rv[self.in_control_zone(rv)].astype(np.int64)
 
     def link_occupancy(self) -> np.ndarray:
         """Vehicles inside each junction link now."""

@@ -6,6 +6,8 @@ more than the rest of the step; this kernel removes most of it.
 """
 from __future__ import annotations
 
+from collections import namedtuple
+
 import numpy as np
 from numba import njit
 
@@ -552,13 +554,27 @@ def _time_to_cover(dist, v, accel):
     return (-v + np.sqrt(v * v + 2.0 * accel * dist)) / accel
 
 
+#: the decisions :func:`junction_blocked` makes, one row each: vehicle, link, the distance
+#: to the point it must halt at and to the link's start, the range of crossing points
+#: judged, decided at a wait point (else at a line), the lane it will leave onto
+JunctionDecisions = namedtuple("JunctionDecisions", "veh link d_stop d_link cross_lo cross_hi at_wait exit_to")
+#: the vehicles approaching links (right of way): vehicle, its next links and the distance to each
+Approaches = namedtuple("Approaches", "veh link dist")
+#: per-vehicle state that right of way reads (slot-indexed arrays of the engine)
+VehicleState = namedtuple("VehicleState", "lane pos speed accel decel emergency length min_gap is_rv rv_cmd committed "
+                                          "entered_go stand_time")
+#: static junction tables: per link its controlled intersection, wait lane and wait point
+#: and length; per lane its link and offset in it; the foe pairs (CSR by link)
+JunctionTables = namedtuple("JunctionTables", "link_ctrl wait_lane link_wait link_length lane_link lane_link_offset "
+                                              "foe_ptr foe_link foe_yield foe_cross_self foe_cross_other")
+#: the rule parameters (EngineConfig), as numbers
+JunctionRules = namedtuple("JunctionRules", "dt gap_acceptance approach_horizon keep_clear rv_mode waiting_speed "
+                                            "clear_link time_to_impatience")
+
+
 @njit(cache=True)
-def junction_blocked(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exit_to, app_veh, app_link, app_dist,
-                     link_sig, lane, pos, speed, accel, decel, emergency, length, min_gap, is_rv, rv_cmd,
-                     committed, entered_go, link_ctrl, lane_rear, lane_rear_speed, wait_lane, link_wait, mem_ptr,
-                     members, lane_link_offset, lane_link, foe_ptr, foe_link, foe_yield, foe_cross_self, foe_cross_other,
-                     n_links, dt, gap_acceptance, approach_horizon, keep_clear, rv_mode, waiting_speed,
-                     link_length, clear_link, stand_time, time_to_impatience):
+def junction_blocked(decisions, approaches, link_sig, lane_rear, lane_rear_speed, mem_ptr, members, vehicles, tables,
+                     rules):
     """Must each vehicle ``veh`` halt instead of going on into ``link``?
 
     An entry is a decision at a stop line (``at_wait`` False: ``d_stop`` = ``d_link`` = the
@@ -590,8 +606,18 @@ def junction_blocked(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exi
     unless it cannot stop comfortably (a forced commit). A vehicle that cannot stop even
     at emergency deceleration goes on. Vehicles about to move in this step are then
     arbitrated (see the comment below). ``link_sig``: the signal code of every link, -1
-    where none applies. Returns (blocked, forced).
+    where none applies; ``lane_rear``/``lane_rear_speed``: per lane, the rearmost
+    vehicle's rear and speed; ``mem_ptr``/``members``: the vehicles inside each link
+    (:func:`link_members`). Returns (blocked, forced).
     """
+    veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exit_to = decisions
+    app_veh, app_link, app_dist = approaches
+    (lane, pos, speed, accel, decel, emergency, length, min_gap, is_rv, rv_cmd, committed, entered_go,
+     stand_time) = vehicles
+    (link_ctrl, wait_lane, link_wait, link_length, lane_link, lane_link_offset, foe_ptr, foe_link, foe_yield,
+     foe_cross_self, foe_cross_other) = tables
+    dt, gap_acceptance, approach_horizon, keep_clear, rv_mode, waiting_speed, clear_link, time_to_impatience = rules
+    n_links = foe_ptr.shape[0] - 1
     n = veh.shape[0]
     blocked = np.zeros(n, np.bool_)
     forced = np.zeros(n, np.bool_)

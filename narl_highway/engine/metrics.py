@@ -49,22 +49,19 @@ class MetricsRecorder:
         self.max_hold = 0.0
 
     # -- called by the engine -----------------------------------------------------------
-    def record_step(self, act: np.ndarray) -> None:
+    def record_step(self, act: np.ndarray, zone: np.ndarray) -> None:
+        """Record the step just made: ``act`` the active vehicles, ``zone`` those of them in
+        a control zone (:meth:`Engine.zone_members`). Reads the engine; changes nothing."""
         e = self.e
         s = e.step_index - 1
-        dt = e.dt
         self.vehicle_updates += int(len(act))
         self.active_count[s] = len(act)
         if len(act) == 0:
             return
-        d = e._line_distance(act)
-        zone = (d <= e.config.control_zone_length) & (d >= -1e-6) & ~e.graph.lane_internal[e.lane[act]]
-        zv = act[zone]
+        zv = zone
         waiting = e.speed[zv] < e.config.waiting_speed
         wv = zv[waiting]
-        e.zone_wait[wv] += dt
         held = wv[e.is_rv[wv] & (e.rv_cmd[wv] == STOP)]
-        e.hold[held] += dt
         if len(held):
             self.max_hold = max(self.max_hold, float(e.hold[held].max()))
         ctrl = e.routes.xing_ctrl[e.xing[zv]] if len(zv) else np.zeros(0, np.int32)

@@ -179,12 +179,7 @@ class ObservationBuilder:
     # ------------------------------------------------------------------------------------
     def zone_members(self, engine) -> tuple[np.ndarray, np.ndarray]:
         """Active vehicles inside a control zone and their global direction index."""
-        act = engine.active
-        if len(act) == 0:
-            return act, np.zeros(0, np.int32)
-        d = engine._line_distance(act)
-        zone = (d <= self.zone_length) & (d >= -1e-6) & ~self.graph.lane_internal[engine.lane[act]]
-        zv = act[zone]
+        zv = engine.zone_members()
         return zv, self.routes.xing_dir[engine.xing[zv]].astype(np.int32)
 
     def snapshot(self, engine) -> Snapshot:
