@@ -29,7 +29,7 @@ def test_colorado_keeps_every_invariant_for_the_whole_protocol_run(controller):
     # merges on Colorado (lane drops, parallel turn lanes onto one lane, on-ramps) made
     # vehicles overlap by up to 5 m and brake at 27.7 m/s² before engine revision 8
     s = _run_checked("colorado_springs", controller, 1500.0).metrics.summary()
-    assert s["merge_overlaps"] <= 3  # see test_merge_overlaps_are_rare_on_colorado
+    assert s["merge_overlaps"] == 0
     assert s["arrived"] > 1500 and s["passages"] > 5000
 
 

@@ -408,6 +408,12 @@ def transitions(act, t_end, state, lane, pos, speed, k, arrive_time, length, rou
                                               lane_length, strategic_lookahead, nl)
                     if new_lane < 0:
                         new_lane = nl
+                if new_lane != nl and excess > room[new_lane] + 1e-6 and room[nl] >= excess and lane_passenger[nl] and (
+                        k[v] + 2 >= route_len[v]
+                        or _find_connection(conn_key, nl * n_edges + route_edges[route_base[v] + k[v] + 2]) >= 0):
+                    # a lane change at the junction's exit onto a lane that a vehicle entering
+                    # it in this step took first: it keeps the lane its link leads to
+                    new_lane = nl
                 if rear[new_lane] < lane_length[new_lane] and excess > rear[new_lane] + 1e-6:
                     merge_vehicle[n_merge] = v
                     n_merge += 1
