@@ -10,7 +10,6 @@ from gymnasium.utils.env_checker import check_env
 
 import narl_highway.envs  # noqa: F401  (registers the ids)
 from narl_highway.envs import NO_ACTION, NarlEnv, NarlParallelEnv, SingleAgentEnv
-from narl_highway.semantics import GO
 
 
 def short(cross, **over):
@@ -57,8 +56,8 @@ def test_check_env_colorado():
 def test_parallel_api(cross):
     env = NarlParallelEnv(config=short(cross, duration=150.0))
     with warnings.catch_warnings():
-        # "not all possible agents finished": RVs still upstream at the time limit; pettingzoo's own deprecations
-        warnings.simplefilter("ignore")
+        warnings.simplefilter("ignore", DeprecationWarning)  # pettingzoo's own deprecations
+        warnings.simplefilter("error", UserWarning)  # its API warnings (tests/test_gym_contract.py)
         from pettingzoo.test.parallel_test import parallel_api_test
 
         parallel_api_test(env, num_cycles=1000)
@@ -131,8 +130,8 @@ def test_bad_actions_are_clear_errors(cross):
     with pytest.raises(ValueError, match="shape"):
         env.step(good.reshape(1, -1))
     bad = good.copy()
-    bad[n] = GO  # a padding row
-    with pytest.raises(ValueError, match="action_mask False"):
+    bad[n] = 2  # a padding row: 0/1 are ignored there, other values are outside the space
+    with pytest.raises(ValueError, match="outside the action space"):
         env.step(bad)
     bad = good.copy()
     bad[0] = NO_ACTION  # an awaiting RV without a decision

@@ -3,7 +3,7 @@
 - :class:`NarlEnv` (:mod:`.base`): the shared environment; families
   :class:`ColoradoEnv`, :class:`GridEnv`, :class:`SingleIntersectionEnv`;
 - :class:`SingleAgentEnv` (:mod:`.wrappers`): a single-agent view (joint Stop/Go vector,
-  padding ignored) for tools like gymnasium's ``check_env``;
+  padding ignored; the raw envs pass gymnasium's ``check_env`` too);
 - :class:`NarlParallelEnv` (:mod:`.parallel`): a PettingZoo ``ParallelEnv`` adapter.
 
 Importing this package registers the gymnasium ids (:func:`register_envs`).

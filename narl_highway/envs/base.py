@@ -11,10 +11,18 @@ Arrays (``N = max_rvs``, ``F = obs_dim``):
 - ``info["action_mask"]``: bool ``[N]``, True exactly for the rows holding an RV that
   awaits a decision now; ``info["rv_ids"]``: int64 ``[N]``, the RV's engine slot id
   (stable from departure to arrival), -1 for padding. Rows are in increasing RV id.
-- ``step(actions)``: int ``[N]``: 0 = Stop, 1 = Go for masked-in rows, -1 (:data:`NO_ACTION`)
-  for padding rows. Any other value, a Stop/Go in a padding row, a -1 for an awaiting RV
-  or a wrong shape raises ``ValueError``. The awaiting rows are always the first
-  ``info["action_mask"].sum()`` rows, so a policy can evaluate ``obs[:n]`` only.
+- ``step(actions)``: int ``[N]``, one entry per row: 0 = Stop, 1 = Go. The awaiting rows
+  are always the first ``n = info["action_mask"].sum()`` rows, so a policy can evaluate
+  ``obs[:n]`` only.
+
+**Action contract.** ``action_space`` is ``MultiDiscrete([2] * N)`` (0 Stop, 1 Go per row)
+and ``step`` accepts every element of it: the entries of rows with ``action_mask`` True
+are the decisions of their RVs; the entries of the other rows are ignored (so
+``action_space.sample()`` is always a valid action, and gymnasium's ``check_env`` passes).
+Rows outside the mask may also hold -1 (:data:`NO_ACTION`, not in the space): the
+padding convention of earlier versions, still accepted there and ignored. Rejected with
+a ``ValueError`` naming the problem: a wrong shape, non-integer values, any value other
+than 0/1 (and -1 outside the mask), -1 for an awaiting RV (it needs a Stop or a Go).
 
 Between decision steps the env advances the engine ``decision_interval / step_length``
 sub-steps; commands hold until the RV is decided again or enters its junction. RVs that
@@ -256,7 +264,8 @@ class NarlEnv(gym.Env):
 
     def define_spaces(self) -> None:
         self.observation_space = self.builder.space(self.max_rvs)
-        self.action_space = spaces.MultiDiscrete(np.full(self.max_rvs, 3), start=np.full(self.max_rvs, NO_ACTION))
+        # {0, 1} per row, every element accepted (padding rows ignored): see "Action contract"
+        self.action_space = spaces.MultiDiscrete(np.full(self.max_rvs, 2))
 
     # ==================================================================================
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -382,24 +391,22 @@ class NarlEnv(gym.Env):
         if a.shape != (self.max_rvs,):
             raise ValueError(f"actions must have shape ({self.max_rvs},) (one per observation row), got {a.shape}")
         if a.dtype.kind not in "iub":
-            if a.dtype.kind == "f" and np.all(np.isfinite(a)) and np.all(a == np.round(a)):
-                a = a.astype(np.int64)
-            else:
-                raise ValueError(f"actions must be integers (0 Stop, 1 Go, -1 for padding rows), got dtype {a.dtype}")
-        a = a.astype(np.int64)
+            if not (a.dtype.kind == "f" and np.all(np.isfinite(a)) and np.all(a == np.round(a))):
+                raise ValueError(f"actions must be integers (0 Stop, 1 Go; rows without an awaiting RV are ignored), "
+                                 f"got dtype {a.dtype}")
         mask = np.zeros(self.max_rvs, bool)
         mask[: self._n_slots] = True
-        bad_pad = ~mask & (a != NO_ACTION)
-        if bad_pad.any():
-            j = int(np.flatnonzero(bad_pad)[0])
-            raise ValueError(f"action {int(a[j])} for row {j}, which holds no RV awaiting a decision (action_mask False); "
-                             f"pass -1 (NO_ACTION) for masked rows")
-        bad = mask & (a != STOP) & (a != GO)
+        # outside the space: anything but 0/1, except NO_ACTION in a row no RV awaits (ignored);
+        # compared before the cast, so a huge float or unsigned value cannot wrap onto -1, 0 or 1
+        bad = (a != STOP) & (a != GO) & (mask | (a != NO_ACTION))
         if bad.any():
             j = int(np.flatnonzero(bad)[0])
-            raise ValueError(f"action {int(a[j])} for row {j} (RV {int(self._slot_rv[j])}): an awaiting RV needs 0 (Stop) "
-                             f"or 1 (Go)")
-        return a
+            if mask[j]:
+                raise ValueError(f"action {int(a[j])} for row {j} (RV {int(self._slot_rv[j])}): an awaiting RV needs 0 "
+                                 f"(Stop) or 1 (Go)")
+            raise ValueError(f"action {int(a[j])} for row {j}, outside the action space: actions are 0 (Stop) or 1 (Go) "
+                             f"(rows that hold no awaiting RV are ignored; -1, NO_ACTION, is accepted there too)")
+        return a.astype(np.int64)
 
     def _sim(self, commands) -> None:
         """Advance one decision interval (holding commands), then skip idle time (see module doc)."""

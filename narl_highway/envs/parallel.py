@@ -16,6 +16,12 @@ so the crossing index is part of the name; :func:`parse_agent` splits it.
   agent receives sum to the rewards of its decisions); 0 otherwise.
 - Observations: the batched row (same layout), or for an agent in transit its current
   observation; for a terminated agent the transition's ``next_obs``.
+- ``possible_agents`` are the agents the episode has generated or may still generate:
+  from ``reset`` every crossing of every RV of the episode's departures; when the episode
+  ends (time limit, or a reset with nothing to decide) no further agent can appear, and
+  it becomes the agents generated in the episode. So once ``agents`` is empty, every
+  possible agent has terminated or been truncated, as PettingZoo's contract asks (an RV
+  still upstream of a crossing at the time limit never becomes that crossing's agent).
 """
 from __future__ import annotations
 
@@ -28,6 +34,7 @@ from ..extras import require
 ParallelEnv = require("pettingzoo.utils.env", "NarlParallelEnv").ParallelEnv
 
 from .base import NO_ACTION, NarlEnv
+from .config import ConfigError
 
 
 def agent_name(rv_id: int, passage: int) -> str:
@@ -45,11 +52,16 @@ class NarlParallelEnv(ParallelEnv):
 
     def __init__(self, env: NarlEnv | None = None, config: dict | None = None, render_mode: str | None = None):
         self.env = env if env is not None else NarlEnv(config, render_mode)
+        if not self.env.config["skip_idle"]:
+            # PettingZoo ends an episode when no agent is live; an idle decision step would end it early
+            raise ConfigError("NarlParallelEnv needs config key 'skip_idle' = True (PettingZoo treats a step "
+                              "without live agents as the end of the episode)")
         self.render_mode = self.env.render_mode
         self._obs_space = spaces.Box(0.0, 1.0, shape=(self.env.obs_dim,), dtype=np.float32)
         self._act_space = spaces.Discrete(2)
         self.agents: list[str] = []
         self.possible_agents: list[str] = []
+        self._generated: set[str] = set()  # agents that have been live in this episode
         self._info_last: dict = {}
         self.reset()  # defines possible_agents (they depend on the episode's departures)
 
@@ -81,6 +93,9 @@ class NarlParallelEnv(ParallelEnv):
         rows = self._rows(info)
         self._obs_last, self._info_last, self._row_of = obs, info, rows
         self.agents = sorted(rows, key=parse_agent)
+        self._generated = set(self.agents)
+        if not self.agents:  # nothing to decide in this episode: it is over at once
+            self.possible_agents = []
         return ({a: obs[j].copy() for a, j in rows.items()},
                 {a: self._agent_info(a, True, info) for a in self.agents})
 
@@ -131,8 +146,11 @@ class NarlParallelEnv(ParallelEnv):
             I[a] = self._agent_info(a, not truncated, info)
         if truncated:
             self.agents = []
+            # the agents that can no longer appear (RVs short of that crossing) leave possible_agents
+            self.possible_agents = sorted(self._generated, key=parse_agent)
         else:
             self.agents = sorted([a for a in live if not T[a]] + new, key=parse_agent)
+            self._generated.update(new)
         self._obs_last, self._info_last, self._row_of = obs, info, ({} if truncated else rows)
         return O, R, T, U, I
 

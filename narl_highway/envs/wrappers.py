@@ -1,8 +1,9 @@
-"""A single-agent view of the batched environment (for gymnasium tooling such as ``check_env``).
+"""A single-agent view of the batched environment.
 
 :class:`SingleAgentEnv` is one centralized agent whose action is the joint Stop/Go vector
-of every row: ``action_space = MultiDiscrete([2] * max_rvs)``; actions in rows that hold
-no awaiting RV are ignored (replaced by -1 before the batched env sees them). The
+of every row: ``action_space = MultiDiscrete([2] * max_rvs)``, the batched env's own space
+(which also passes ``check_env`` itself); actions in rows that hold no awaiting RV are
+ignored (replaced by -1 before the batched env sees them). The
 observation, reward (the sum over closed per-RV transitions), termination, truncation
 and info are those of the batched env.
 """
