@@ -105,6 +105,10 @@ def scenario_info(name: str = typer.Argument("colorado_springs", help="scenario 
     for k, v in rows:
         t.add_row(k, str(v))
     console.print(t)
+    left = sc.metadata.get("controlled_selection", {}).get("left_out") or {}
+    if left:
+        console.print(f"left out of control: {len(left)} signalized junctions: "
+                      + "; ".join(f"{j} ({why})" for j, why in left.items()))
     it = Table(title="controlled intersections")
     for col in ("#", "junction", "directions", "movements per direction (incoming edge)", "downstream"):
         it.add_column(col)
@@ -114,6 +118,37 @@ def scenario_info(name: str = typer.Argument("colorado_springs", help="scenario 
         down = sorted({int(x) for x in inter.out_downstream[inter.out_ptr[i]:inter.out_ptr[i + 1]] if x >= 0})
         it.add_row(str(i), inter.ids[i][:40], str(len(dirs)), mov, ",".join(map(str, down)) or "-")
     console.print(it)
+
+
+@scenario_app.command("import")
+def scenario_import(
+    net: Path = typer.Argument(..., help="SUMO network, NET.net.xml or NET.net.xml.gz"),
+    routes: list[Path] = typer.Argument(None, help="SUMO route files (.rou.xml[.gz]): vehicles, routes, flows, trips"),
+    out: Path = typer.Option(..., "--out", help="scenario folder to write"),
+    period: Optional[float] = typer.Option(None, help="s the demand covers (default: the route files' departure span)"),
+    controlled: Optional[str] = typer.Option(
+        None, help="crossing (default: signalized junctions whose streams cross) | all-signals | all-priority "
+                   "(every junction whose streams cross) | ID,ID,..."),
+    licence: Optional[str] = typer.Option(None, "--licence", "--license", help="licence of the data, kept in scenario.json"),
+    name: Optional[str] = typer.Option(None, help="scenario name (default: the folder's name)"),
+    force: bool = typer.Option(False, "--force", help="replace an existing scenario folder"),
+):
+    """Build a scenario folder from a SUMO network and its route files (both variants, demand, checks)."""
+    _need("sumo", "narl scenario import")
+    from .scenarios.importer import import_scenario
+
+    try:
+        meta = import_scenario(net, routes or [], out, period=period, controlled=controlled, licence=licence,
+                               force=force, name=name, command=" ".join(["narl", *sys.argv[1:]]))
+    except typer.Exit:
+        raise
+    except (ValueError, FileNotFoundError, FileExistsError, RuntimeError) as exc:
+        _fail(str(exc))
+    sel = meta["controlled_selection"]
+    d = meta["demand_summary"]
+    console.print(f"wrote {out}: {len(meta['controlled'])} controlled intersections "
+                  f"({len(sel['left_out'])} signalized junctions left out), {d['routes']} routes, "
+                  f"{d['total_rate_veh_per_s'] * 3600:.0f} veh/h over a period of {d['period_s']:g} s")
 
 
 @scenario_app.command("plot")

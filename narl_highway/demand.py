@@ -175,6 +175,266 @@ def read_sumo_route_counts(path: str | os.PathLike) -> tuple["OrderedDict[tuple[
             raise ValueError(f"{path}: <{tag}> elements are not supported (expected routed vehicles)")
     return counts, n, last
 
+class RouteFileError(ValueError):
+    """A SUMO route file that cannot be read as demand (names the file and the element)."""
+
+
+@dataclass
+class RouteFileDemand:
+    """Demand read from SUMO route files: distinct edge lists (first-appearance order) with
+    the expected number of vehicles on each, and the departure span ``[begin, end)``."""
+
+    counts: "OrderedDict[tuple[str, ...], float]"
+    begin: float
+    end: float
+    elements: dict  # tag -> how many were read (vehicle, trip, flow)
+    routed: int  # trips/flows given only from/to, routed with ``router``
+    ignored: dict  # tag -> how many were skipped (person, container)
+
+    @property
+    def period(self) -> float:
+        return self.end - self.begin
+
+    @property
+    def vehicles(self) -> float:
+        return float(sum(self.counts.values()))
+
+    def table(self, period: float | None = None) -> "DemandTable":
+        """Rates = expected vehicles / ``period`` (default: the departure span); ids ``r000``.."""
+        period = self.period if period is None else float(period)
+        if not (math.isfinite(period) and period > 0):
+            raise RouteFileError(f"demand period must be > 0 s, got {period!r}")
+        width = max(3, len(str(len(self.counts) - 1)))
+        return DemandTable(tuple(f"r{i:0{width}d}" for i in range(len(self.counts))), tuple(self.counts),
+                           np.array([c / period for c in self.counts.values()]))
+
+
+#: ``<flow>`` rate attributes, in the order SUMO reads them
+_FLOW_RATES = ("vehsPerHour", "perHour", "period", "probability")
+
+
+def read_sumo_demand(paths, edges=None, router=None, default_end: float | None = None) -> RouteFileDemand:
+    """Read SUMO route files (plain or ``.gz``) as users have them.
+
+    Understood: ``<vehicle>`` with an inline ``<route>`` (or ``<routeDistribution>``) or a
+    ``route`` id; top-level ``<route>`` and ``<routeDistribution>`` definitions (a vehicle on
+    a distribution counts as its probabilities); ``<flow>`` with ``vehsPerHour``/``perHour``,
+    ``period`` (also ``exp(RATE)``), ``probability`` (per second) or ``number`` over
+    ``begin``/``end``; ``<trip>`` and ``<flow>`` with only ``from``/``to`` (and ``via``),
+    routed with ``router(from, to, via) -> edge tuple or None``. ``<person>``/``<container>``
+    are skipped (counted in ``ignored``); ``<vType>`` and other elements are ignored.
+
+    With ``edges`` (a set of edge ids), a route over a missing edge is an error naming the
+    file and the element. ``default_end`` is the end of a flow that gives neither ``end``
+    nor ``number`` (SUMO would run it for 24 h; without it that flow is an error).
+
+    The departure span: from the earliest departure or flow begin to the latest flow end
+    or last vehicle departure plus one mean headway of the vehicles (n vehicles departing
+    evenly over ``T`` s are ``T / n`` apart, so the last one's slot ends at ``T``).
+    """
+    if isinstance(paths, (str, os.PathLike)):
+        paths = [paths]
+    paths = [Path(p) for p in paths]
+    reader = _RouteReader(edges, router, default_end)
+    for path in paths:
+        if not path.is_file():
+            raise FileNotFoundError(f"SUMO route file not found: {path}")
+        reader.path = path
+        try:
+            with _open_maybe_gz(path) as fh:
+                reader.parse(fh)
+        except ET.ParseError as exc:
+            raise RouteFileError(f"{path}: not valid XML ({exc})") from None
+    r = reader
+    if not r.counts or not any(r.counts.values()):
+        raise RouteFileError(f"{', '.join(str(p) for p in paths)}: empty demand (no vehicle, trip or flow with a route)")
+    lo, hi = [b for b, _ in r.spans], [e for _, e in r.spans]
+    if r.departs:
+        first, last, n = min(r.departs), max(r.departs), len(r.departs)
+        lo.append(first)
+        hi.append(last + ((last - first) / (n - 1) if n > 1 else 0.0))
+    return RouteFileDemand(r.counts, min(lo), max(hi), {k: v for k, v in r.elements.items() if v}, r.routed, r.ignored)
+
+
+class _RouteReader:
+    """State of :func:`read_sumo_demand` over its files (route ids defined in one file
+    can be used in the next, as SUMO allows)."""
+
+    def __init__(self, edges, router, default_end):
+        self.edges, self.router, self.default_end = edges, router, default_end
+        self.path: Path | None = None
+        self.counts: "OrderedDict[tuple[str, ...], float]" = OrderedDict()
+        self.named: dict[str, list[tuple[tuple[str, ...], float]]] = {}
+        self.elements = {"vehicle": 0, "trip": 0, "flow": 0}
+        self.ignored: dict[str, int] = {}
+        self.departs: list[float] = []
+        self.spans: list[tuple[float, float]] = []
+        self.routed = 0
+        self.route_cache: dict[tuple, tuple[str, ...]] = {}
+
+    def fail(self, el, msg: str):
+        raise RouteFileError(f"{self.path}: <{_tag(el)} id={el.get('id')!r}>: {msg}")
+
+    def parse(self, fh) -> None:
+        stack = []
+        for event, el in ET.iterparse(fh, events=("start", "end")):
+            if event == "start":
+                if not stack and _tag(el) not in ("routes", "additional"):
+                    raise RouteFileError(f"{self.path}: not a SUMO route file (root element <{_tag(el)}>, "
+                                         "expected <routes>)")
+                stack.append(el)
+                continue
+            stack.pop()
+            if len(stack) != 1:  # the root's children only, each once complete
+                continue
+            self.element(el)
+            stack[0].remove(el)  # keep memory flat on big files
+
+    def element(self, el) -> None:
+        tag = _tag(el)
+        fail = lambda m: self.fail(el, m)  # noqa: E731
+        if tag == "route":
+            if el.get("id") is None:
+                fail("a top-level route needs an id")
+            self.named[el.get("id")] = [(self.check_edges(el, el.get("edges")), 1.0)]
+        elif tag == "routeDistribution":
+            self.named[el.get("id")] = self.distribution(el)
+        elif tag in ("vehicle", "trip"):
+            depart = _number(el.get("depart"), fail, "depart")
+            self.add(self.route_of(el), 1.0)
+            self.departs.append(depart)
+            self.elements[tag] += 1
+        elif tag == "flow":
+            n, span = _flow_count(el, self.default_end, fail)
+            self.add(self.route_of(el), n)
+            self.spans.append(span)
+            self.elements[tag] += 1
+        elif tag in ("person", "personFlow", "container", "containerFlow"):
+            self.ignored[tag] = self.ignored.get(tag, 0) + 1
+
+    def add(self, route, n: float) -> None:
+        for e, w in route:
+            self.counts[e] = self.counts.get(e, 0.0) + n * w
+
+    def check_edges(self, el, route) -> tuple[str, ...]:
+        route = tuple(route.split()) if isinstance(route, str) else tuple(route or ())
+        if not route:
+            self.fail(el, "route with no edges")
+        if self.edges is not None:
+            bad = [e for e in route if e not in self.edges]
+            if bad:
+                self.fail(el, f"route over edge{'s' if len(bad) > 1 else ''} not in the net: "
+                              f"{', '.join(repr(e) for e in bad[:5])}")
+        return route
+
+    def distribution(self, el) -> list[tuple[tuple[str, ...], float]]:
+        """A <routeDistribution>'s (edges, probability) pairs, probabilities summing to 1."""
+        out = []
+        for r in el:
+            if _tag(r) != "route":
+                continue
+            if r.get("refId"):
+                if r.get("refId") not in self.named:
+                    self.fail(el, f"route refId {r.get('refId')!r} is not defined before it")
+                base = self.named[r.get("refId")]
+            else:
+                base = [(self.check_edges(el, r.get("edges")), 1.0)]
+            p = _number(r.get("probability", "1"), lambda m: self.fail(el, m), "probability")
+            out += [(e, w * p) for e, w in base]
+        total = sum(w for _, w in out)
+        if not out or total <= 0:
+            self.fail(el, "routeDistribution without routes of positive probability")
+        return [(e, w / total) for e, w in out]
+
+    def route_of(self, el) -> list[tuple[tuple[str, ...], float]]:
+        inner = el.find("route")
+        if inner is not None:
+            return [(self.check_edges(el, inner.get("edges")), 1.0)]
+        inner = el.find("routeDistribution")
+        if inner is not None:
+            return self.distribution(inner)
+        rid = el.get("route")
+        if rid is not None:
+            if rid not in self.named:
+                self.fail(el, f"route {rid!r} is not defined (no <route> or <routeDistribution> with that id before it)")
+            return self.named[rid]
+        frm, to = el.get("from"), el.get("to")
+        if frm is None or to is None:
+            other = [a for a in ("fromTaz", "toTaz", "fromJunction", "toJunction", "fromXY", "toXY") if el.get(a)]
+            self.fail(el, ("attributes " + ", ".join(other) + " are not supported; " if other else "")
+                      + "expected a route (inline or a route id) or from/to edges")
+        via = tuple((el.get("via") or "").split())
+        self.check_edges(el, (frm, *via, to))
+        key = (frm, via, to)
+        if key not in self.route_cache:
+            if self.router is None:
+                self.fail(el, "from/to without a route, and no net to route it on")
+            found = self.router(frm, to, via)
+            if not found:
+                self.fail(el, f"no path from edge {frm!r} to edge {to!r}" + (f" via {' '.join(via)}" if via else ""))
+            self.route_cache[key] = tuple(found)
+        self.routed += 1
+        return [(self.route_cache[key], 1.0)]
+
+
+def _flow_count(el, default_end, fail) -> tuple[float, tuple[float, float]]:
+    """Expected vehicles of a <flow> and its span (begin, end)."""
+    begin = _number(el.get("begin", "0"), fail, "begin")
+    rate = None  # veh/s
+    for attr in _FLOW_RATES:
+        v = el.get(attr)
+        if v is None:
+            continue
+        if attr == "period" and v.startswith("exp(") and v.endswith(")"):
+            rate = _number(v[4:-1], fail, "period exp() rate")
+        elif attr == "period":
+            rate = 1.0 / _number(v, fail, "period", positive=True)
+        elif attr == "probability":
+            rate = _number(v, fail, "probability")  # per second (one draw per 1 s step)
+        else:
+            rate = _number(v, fail, attr) / 3600.0
+        break
+    number = el.get("number")
+    number = _number(number, fail, "number") if number is not None else None
+    if rate is None and number is None:
+        fail("flow with no rate (vehsPerHour, perHour, period, probability or number)")
+    end = el.get("end")
+    if end is not None:
+        end = _number(end, fail, "end")
+    elif number is not None and rate:
+        end = begin + number / rate
+    elif default_end is not None:
+        end = max(begin, float(default_end))
+    else:
+        fail("flow with neither end nor number: its departure span is unknown (give end, or --period)")
+    if end < begin:
+        fail(f"end {end:g} before begin {begin:g}")
+    n = rate * (end - begin) if rate is not None else number
+    if number is not None:
+        n = min(n, number)
+    return float(n), (begin, float(end))
+
+
+def _number(text, fail, what: str, positive: bool = False) -> float:
+    try:
+        v = float(text)
+    except (TypeError, ValueError):
+        fail(f"{what} {text!r} is not a number")
+    if not math.isfinite(v) or v < 0 or (positive and v == 0):
+        fail(f"{what} {text!r} must be a finite number {'>' if positive else '>='} 0")
+    return v
+
+
+def _tag(el) -> str:
+    return el.tag.rsplit("}", 1)[-1]
+
+
+def _open_maybe_gz(path: Path):
+    import gzip
+
+    return gzip.open(path, "rb") if path.suffix == ".gz" else open(path, "rb")
+
+
 def generate_departures(
     demand: DemandTable, duration: float = 1500.0, seed: int = 0, rv_rate: float = 0.0,
     demand_scale: float = 1.0, time_resolution: float = 0.01,
