@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+import shlex
 import sys
 import time
 import warnings
@@ -137,9 +138,15 @@ def scenario_import(
     _need("sumo", "narl scenario import")
     from .scenarios.importer import import_scenario
 
+    # the command as given (rebuilt from the options: sys.argv is not this command under a test runner)
+    cmd = ["narl", "scenario", "import", str(net), *map(str, routes or []), "--out", str(out)]
+    for flag, value in (("--period", period), ("--controlled", controlled), ("--licence", licence), ("--name", name)):
+        if value is not None:
+            cmd += [flag, f"{value:g}" if isinstance(value, float) else value]
+    cmd += ["--force"] if force else []
     try:
         meta = import_scenario(net, routes or [], out, period=period, controlled=controlled, licence=licence,
-                               force=force, name=name, command=" ".join(["narl", *sys.argv[1:]]))
+                               force=force, name=name, command=shlex.join(cmd))
     except typer.Exit:
         raise
     except (ValueError, FileNotFoundError, FileExistsError, RuntimeError) as exc:

@@ -227,6 +227,9 @@ def verify(src_net: Path, sig_path: Path, uns_path: Path, demand: DemandTable, l
 # --------------------------------------------------------------------------------------
 
 
+_NOT_CROSSING = "no two approaches' vehicle streams cross (a signal over a straight road, e.g. a mid-block crossing)"
+
+
 def crossing_streams(graph, junction: str) -> bool:
     """Whether two vehicle streams from different approaches conflict at ``junction``
     (a foe pair in the junction's foes matrix between passenger links of two different
@@ -270,14 +273,13 @@ def choose_controlled(graph, signals: Sequence[str], spec: str | Sequence[str] |
             if crossing_streams(graph, j):
                 out.append(j)
             else:
-                left[j] = ("signal over a road whose vehicle streams do not cross (a mid-block crossing or a "
-                           "single merge-free road): not an intersection to control")
+                left[j] = _NOT_CROSSING
         return out, left, "crossing: signalized junctions whose vehicle streams from different approaches conflict"
     if spec == "all-signals":
         return list(signals), {}, "all-signals: every traffic_light junction"
     if spec == "all-priority":
         out = [j for j in ids if not j.startswith(":") and crossing_streams(graph, j)]
-        left = {j: "signal over a road whose vehicle streams do not cross" for j in signals if j not in set(out)}
+        left = {j: _NOT_CROSSING for j in signals if j not in set(out)}
         return out, left, "all-priority: every junction whose vehicle streams from different approaches conflict"
     wanted = [x.strip() for x in spec.split(",")] if isinstance(spec, str) else [str(x).strip() for x in spec]
     wanted = [x for x in wanted if x]
