@@ -190,6 +190,7 @@ class RouteFileDemand:
     elements: dict  # tag -> how many were read (vehicle, trip, flow)
     routed: int  # trips/flows given only from/to, routed with ``router``
     ignored: dict  # tag -> how many were skipped (person, container)
+    last_depart: float | None = None  # latest <vehicle>/<trip> departure (None without any)
 
     @property
     def period(self) -> float:
@@ -252,8 +253,10 @@ def read_sumo_demand(paths, edges=None, router=None, default_end: float | None =
     if r.departs:
         first, last, n = min(r.departs), max(r.departs), len(r.departs)
         lo.append(first)
-        hi.append(last + ((last - first) / (n - 1) if n > 1 else 0.0))
-    return RouteFileDemand(r.counts, min(lo), max(hi), {k: v for k, v in r.elements.items() if v}, r.routed, r.ignored)
+        # rounded to a microsecond: the headway's division must not leave a period of 1000.1999999999999 s
+        hi.append(round(last + ((last - first) / (n - 1) if n > 1 else 0.0), 6))
+    return RouteFileDemand(r.counts, min(lo), max(hi), {k: v for k, v in r.elements.items() if v}, r.routed, r.ignored,
+                           max(r.departs) if r.departs else None)
 
 
 class _RouteReader:

@@ -23,22 +23,19 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 import shutil
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
 
-from narl_highway.demand import DemandTable, read_sumo_route_counts
+from narl_highway.demand import DemandTable
 
 from . import BUILTIN_DIR
-from ._tools import (
-    count_warnings, foe_handover, green_foe_pairs, read_net, read_net_tables, replace_dir_atomically,
-    route_problems, run_tool, sha256_file, sumo_version, write_normalized_gz,
-)
+from ._tools import foe_handover, green_foe_pairs, read_net, read_net_tables, replace_dir_atomically, sha256_file, sumo_version
+from .importer import build_variants, make_static, read_demand, tls_junctions  # noqa: F401 (make_static: kept importable here)
+from .importer import verify as importer_verify
 
 SOURCE_NET = "colorado.net.xml"
 SOURCE_ROUTES = "colorado_1000s_3333v.rou.xml"
@@ -58,56 +55,8 @@ LICENSE = (
 
 
 # --------------------------------------------------------------------------------------
-# Steps
+# Steps (the generic ones are the importer's: narl scenario import)
 # --------------------------------------------------------------------------------------
-
-_TLLOGIC_TAG = re.compile(r"<tlLogic\b[^>]*>")
-_PHASE_TAG = re.compile(r"<phase\b[^>]*>")
-_MINMAX = re.compile(r'\s+(?:minDur|maxDur)="[^"]*"')
-
-
-def make_static(net_text: str) -> tuple[str, int, int]:
-    """Return (text, programs changed to static, phases that lost minDur/maxDur).
-
-    Textual edit of the tlLogic start tags and phase tags only: every other byte of the
-    net stays as it was.
-    """
-    changed = 0
-
-    def tl_sub(m: re.Match) -> str:
-        nonlocal changed
-        tag = m.group(0)
-        new = re.sub(r'\btype="actuated"', 'type="static"', tag)
-        changed += new != tag
-        return new
-
-    dropped = 0
-
-    def ph_sub(m: re.Match) -> str:
-        nonlocal dropped
-        tag = m.group(0)
-        new = _MINMAX.sub("", tag)
-        dropped += new != tag
-        return new
-
-    text = _TLLOGIC_TAG.sub(tl_sub, net_text)
-    text = _PHASE_TAG.sub(ph_sub, text)
-    return text, changed, dropped
-
-
-def tls_junctions(net) -> list[str]:
-    """Junction ids of type traffic_light, in the net's order."""
-    return [n.getID() for n in net.getNodes() if n.getType() == "traffic_light"]
-
-
-def _conn_set(net) -> set[tuple]:
-    out = set()
-    for e in net.getEdges():
-        for lane in e.getLanes():
-            for c in lane.getOutgoing():
-                out.add((e.getID(), lane.getIndex(), c.getTo().getID(), c.getToLane().getIndex(), c.getDirection()))
-    return out
-
 
 def build(source: Path, out_dir: Path, period: float = SOURCE_PERIOD_S, verbose: bool = True) -> dict:
     source, out_dir = Path(source).resolve(), Path(out_dir).resolve()
@@ -121,36 +70,25 @@ def build(source: Path, out_dir: Path, period: float = SOURCE_PERIOD_S, verbose:
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
     work = Path(tempfile.mkdtemp(prefix="colorado-build-"))
     try:
-        # 1. inputs under relative names (so SUMO's config comment holds no absolute path)
-        shutil.copyfile(src_net, work / SOURCE_NET)
-        static_text, n_static, n_minmax = make_static(src_net.read_text(encoding="utf-8"))
-        (work / "colorado.static.net.xml").write_text(static_text, encoding="utf-8")
+        # 1-2. the two variants, from inputs under relative names (so SUMO's config comment
+        # holds no absolute path): the importer's steps
+        done = build_variants(src_net, work, tmp, log, tag="colorado")
+        cmd_sig, cmd_uns = done["commands"]
 
-        # 2. the two variants
-        cmd_sig = ["netconvert", "-s", "colorado.static.net.xml", "-o", "signalized.net.xml"]
-        cmd_uns = ["netconvert", "-s", SOURCE_NET, "--tls.discard-loaded", "true", "-o", "unsignalized.net.xml"]
-        log("[colorado]", " ".join(cmd_sig))
-        out_sig = run_tool(cmd_sig, work)
-        log("[colorado]", " ".join(cmd_uns))
-        out_uns = run_tool(cmd_uns, work)
-        write_normalized_gz(work / "signalized.net.xml", tmp / "signalized.net.xml.gz")
-        write_normalized_gz(work / "unsignalized.net.xml", tmp / "unsignalized.net.xml.gz")
-
-        # 3. demand
-        counts, n_veh, last_depart = read_sumo_route_counts(src_rou)
+        # 3. demand: the importer's reader (routed vehicles only here), rate = count / period
+        demand, got, _ = read_demand([src_rou], read_net(src_net), period)
+        n_veh, last_depart = got.elements.get("vehicle", 0), got.last_depart
+        if got.elements.keys() != {"vehicle"}:
+            raise ValueError(f"{src_rou}: expected routed <vehicle> elements only, found {sorted(got.elements)}")
         if last_depart >= period:
             raise ValueError(f"{src_rou}: departures run to {last_depart} s, beyond the period {period} s")
-        width = max(3, len(str(len(counts) - 1)))
-        routes = tuple(counts)
-        demand = DemandTable(tuple(f"r{i:0{width}d}" for i in range(len(routes))), routes,
-                             np.array([c / period for c in counts.values()]))
+        routes = demand.routes
         demand.write_csv(tmp / "demand.csv")
 
-        # 4. checks
+        # 4. checks: the importer's, plus Colorado's own (18 signals)
         checks = verify(src_net, tmp / "signalized.net.xml.gz", tmp / "unsignalized.net.xml.gz", demand)
-        checks["programs_made_static"] = n_static
-        checks["phases_minDur_maxDur_dropped"] = n_minmax
-        checks["netconvert_warnings"] = {"signalized": count_warnings(out_sig), "unsignalized": count_warnings(out_uns)}
+        for k in ("programs_made_static", "phases_minDur_maxDur_dropped", "netconvert_warnings"):
+            checks[k] = done[k]
         defects = analyse_tls(tmp / "signalized.net.xml.gz", src_net)
 
         # 5. metadata
@@ -218,63 +156,14 @@ def build(source: Path, out_dir: Path, period: float = SOURCE_PERIOD_S, verbose:
 
 
 def verify(src_net: Path, sig_path: Path, uns_path: Path, demand: DemandTable) -> dict:
-    """Check both variants against the reference; raise RuntimeError listing the problems."""
-    problems: list[str] = []
-    ref = read_net(src_net)
-    sig = read_net(sig_path, withPrograms=True)
-    uns = read_net(uns_path, withPrograms=True)
-    controlled = tls_junctions(ref)
-    if len(controlled) != 18:
-        problems.append(f"reference net has {len(controlled)} traffic_light junctions, expected 18")
-    # junctions
-    ref_ids = {n.getID() for n in ref.getNodes()}
-    isolated = sorted(n.getID() for n in ref.getNodes() if not n.getIncoming() and not n.getOutgoing())
-    for name, net in (("signalized", sig), ("unsignalized", uns)):
-        ids = {n.getID() for n in net.getNodes()}
-        if ids != ref_ids - set(isolated):
-            problems.append(f"{name}: junction ids differ from the reference (beyond isolated nodes): "
-                            f"missing {sorted(ref_ids - set(isolated) - ids)[:5]}, new {sorted(ids - ref_ids)[:5]}")
-        if {e.getID() for e in net.getEdges()} != {e.getID() for e in ref.getEdges()}:
-            problems.append(f"{name}: edge ids differ from the reference")
-        if _conn_set(net) != _conn_set(ref):
-            problems.append(f"{name}: lane-to-lane connections differ from the reference")
-        problems += [f"{name}: {p}" for p in route_problems(net, demand.routes, demand.route_ids)]
-    for j in controlled:
-        if not sig.hasNode(j) or sig.getNode(j).getType() != "traffic_light":
-            problems.append(f"signalized: {j} is not a traffic_light junction")
-        if not uns.hasNode(j):
-            problems.append(f"unsignalized: junction {j} missing")
-        elif uns.getNode(j).getType() == "traffic_light":
-            problems.append(f"unsignalized: {j} is still a traffic light")
-    if uns.getTrafficLights():
-        problems.append(f"unsignalized: {len(uns.getTrafficLights())} traffic lights left")
-    # programs: static, same phases as the reference
-    ref_t, sig_t = read_net_tables(src_net), read_net_tables(sig_path)
-    if set(ref_t.programs) != set(sig_t.programs):
-        problems.append("signalized: tls ids differ from the reference")
-    for tl, phases in ref_t.programs.items():
-        if sig_t.program_types.get(tl) != "static":
-            problems.append(f"signalized: tl {tl} has type {sig_t.program_types.get(tl)}")
-        if sig_t.programs.get(tl) != phases:
-            problems.append(f"signalized: tl {tl} phases differ from the reference")
-    tl_of = {}
-    for tl, lk in sig_t.links.items():
-        for links in lk.values():
-            for link in links:
-                tl_of.setdefault(link.junction, tl)
-    if problems:
-        raise RuntimeError("Colorado scenario checks failed:\n  " + "\n  ".join(problems[:40]))
-    return {
-        "controlled": controlled,
-        "traffic_light_ids": {j: tl_of.get(j) for j in controlled},
-        "tls_programs": len(ref_t.programs),
-        "routes_connected_in_both_variants": True,
-        "junction_ids_identical_in_both_variants": True,
-        "unsignalized_junction_types": {j: uns.getNode(j).getType() for j in controlled},
-        "isolated_nodes_dropped_by_netconvert": isolated,
-        "edges": len(ref.getEdges()),
-        "junctions_non_internal": len(ref_ids),
-    }
+    """The importer's checks of both variants against the reference (junction and edge ids,
+    connections, programs, every route in both), and Colorado's: exactly 18 signals.
+    Raise RuntimeError listing the problems."""
+    def eighteen(ref) -> list[str]:
+        n = len(tls_junctions(ref))
+        return [] if n == 18 else [f"reference net has {n} traffic_light junctions, expected 18"]
+
+    return importer_verify(src_net, sig_path, uns_path, demand, label="Colorado scenario", extra_problems=eighteen)
 
 
 def analyse_tls(sig_path: Path, src_net: Path) -> dict:
