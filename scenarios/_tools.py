@@ -223,6 +223,8 @@ def read_net_tables(path: Path) -> NetTables:
             if c.get("via"):
                 internal_next[f"{frm}_{c.get('fromLane')}"] = c.get("via")
             continue
+        if c.get("to", "").startswith(":"):
+            continue  # a sidewalk's connection into a walking area: no request of its own
         by_lane[f"{frm}_{c.get('fromLane')}"].append(c)
     junction_types, foes, response, request_of = {}, {}, {}, {}
     for j in root.iter("junction"):
@@ -233,12 +235,16 @@ def read_net_tables(path: Path) -> NetTables:
         reqs = sorted(j.iter("request"), key=lambda q: int(q.get("index")))
         foes[jid] = [q.get("foes") for q in reqs]
         response[jid] = [q.get("response") for q in reqs]
-        idx = 0  # request index: incoming lanes in order, each lane's connections in file order
+        # request index: a link's first internal lane's place in intLanes (which also holds
+        # the pedestrian crossings' links); without internal lanes, the incoming lanes in
+        # order, each lane's connections in file order
+        int_index = {v: k for k, v in enumerate((j.get("intLanes") or "").split())}
+        idx = 0
         for lane in (j.get("incLanes") or "").split():
             for c in by_lane.get(lane, ()):
-                request_of[id(c)] = (jid, idx)
+                request_of[id(c)] = (jid, int_index[c.get("via")] if c.get("via") in int_index else idx)
                 idx += 1
-        if reqs and idx != len(reqs):
+        if reqs and not int_index and idx != len(reqs):
             raise ValueError(f"{path}: junction {jid!r} has {len(reqs)} requests but {idx} connections")
     links: dict[str, dict[int, list[Link]]] = defaultdict(lambda: defaultdict(list))
     for lane, conns in by_lane.items():

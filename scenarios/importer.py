@@ -151,13 +151,45 @@ def build_variants(src_net: Path, work: Path, out: Path, log=lambda *a: None, ta
     out_sig = run_tool(cmd_sig, work)
     log(f"[{tag}]", " ".join(cmd_uns))
     out_uns = run_tool(cmd_uns, work)
+    fallback = []
+    if _has_tllogic(work / "unsignalized.net.xml"):
+        fallback = _unsignalize_plain(name, work, log, tag)
+        out_uns = run_tool(fallback[-1], work)
     write_normalized_gz(work / "signalized.net.xml", out / "signalized.net.xml.gz")
     write_normalized_gz(work / "unsignalized.net.xml", out / "unsignalized.net.xml.gz")
     return {
         "source_name": name, "static_name": static_name, "commands": [cmd_sig, cmd_uns],
+        "unsignalized_fallback": fallback,
         "programs_made_static": n_static, "phases_minDur_maxDur_dropped": n_minmax,
         "netconvert_warnings": {"signalized": count_warnings(out_sig), "unsignalized": count_warnings(out_uns)},
     }
+
+
+def _has_tllogic(net_xml: Path) -> bool:
+    with open(net_xml, "rb") as fh:
+        return any(el.tag == "tlLogic" for _, el in ET.iterparse(fh, events=("start",)))
+
+
+def _unsignalize_plain(name: str, work: Path, log, tag: str) -> list[list[str]]:
+    """Where ``--tls.discard-loaded`` leaves traffic lights (netconvert rebuilds a default
+    program for a signalized junction with pedestrian crossings): write the net as plain
+    XML, make every traffic_light node a priority node, and build it again from the plain
+    files (the connections file keeps every lane-to-lane connection). Returns the commands;
+    the last one is run by the caller."""
+    cmd_plain = ["netconvert", "-s", name, "--tls.discard-loaded", "true", "--plain-output-prefix", "plain"]
+    log(f"[{tag}]", "traffic lights left in the unsignalized variant; rebuilding it from plain XML:", " ".join(cmd_plain))
+    run_tool(cmd_plain, work)
+    nod = ET.parse(work / "plain.nod.xml")
+    for node in nod.getroot().iter("node"):
+        if node.get("type", "").startswith("traffic_light"):
+            node.set("type", "priority")
+            node.attrib.pop("tl", None)
+    nod.write(work / "plain.nod.xml", encoding="UTF-8", xml_declaration=True)
+    cmd_build = ["netconvert", "--node-files", "plain.nod.xml", "--edge-files", "plain.edg.xml",
+                 "--connection-files", "plain.con.xml", "-o", "unsignalized.net.xml"]
+    log(f"[{tag}]", " ".join(cmd_build))
+    return [cmd_plain, ["edit: plain.nod.xml, every traffic_light node -> type=\"priority\" (tl attribute removed)"],
+            cmd_build]
 
 
 def verify(src_net: Path, sig_path: Path, uns_path: Path, demand: DemandTable, label: str = "scenario",
@@ -403,7 +435,7 @@ def import_scenario(net: str | Path, routes: Sequence[str | Path], out: str | Pa
                             "vehicles / period."),
                 "command": command,
                 "sources": sources,
-                "commands": [" ".join(c) for c in done["commands"]],
+                "commands": [" ".join(c) for c in done["commands"] + done["unsignalized_fallback"]],
                 "tools": {"sumo": sumo_version("netconvert"), "sumolib": md.version("sumolib"),
                           "narl_highway": _own_version()},
                 "importer_version": IMPORTER_VERSION,

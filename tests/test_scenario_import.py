@@ -234,6 +234,26 @@ def test_simulate_runs_on_an_imported_folder(cross_net, tmp_path):
         assert "mean waiting per passage" in r.output
 
 
+def test_signal_with_pedestrian_crossings(tmp_path):
+    """netconvert keeps a default program at a signalized junction with crossings despite
+    --tls.discard-loaded: the twin is rebuilt from plain XML without it; persons are skipped."""
+    net = tmp_path / "ped.net.xml"
+    subprocess.run([nets._tool("netgenerate"), "--grid", "--grid.number", "3", "--grid.length", "200",
+                    "--no-turnarounds", "true", "--tls.set", "B1", "--sidewalks.guess", "true", "--crossings.guess", "true",
+                    "-o", str(net)], check=True, capture_output=True)
+    rou = _routes(tmp_path, """
+  <flow id="f" begin="0" end="100" period="10" from="A1B1" to="B1C1"/>
+  <person id="p" depart="0"><walk edges="A1B1 B1C1"/></person>""")
+    out = tmp_path / "sc"
+    meta, _ = _ok(net, rou, "--out", out)
+    assert meta["controlled"] == ["B1"] and meta["demand_summary"]["ignored"] == {"person": 1}
+    assert meta["checks"]["unsignalized_junction_types"] == {"B1": "priority"}
+    sc = load_scenario(out)
+    assert not sc.lane_graph("unsignalized").tl_ids.tolist()
+    r = runner.invoke(app, ["simulate", str(out), "--controller", "fcfs", "--duration", "100", "--warmup", "20"])
+    assert r.exit_code == 0, r.output
+
+
 # --------------------------------------------------------------------------------------
 # Controlled intersections
 # --------------------------------------------------------------------------------------
