@@ -346,3 +346,10 @@ def test_error_undefined_route_id_and_unknown_period(cross_net, tmp_path):
     _error(_import(cross_net, rou, "--out", tmp_path / "a"), "--period")
     _, demand = _ok(cross_net, rou, "--out", tmp_path / "b", "--period", "10")
     assert demand.rates.tolist() == pytest.approx([0.1])
+
+
+def test_error_flow_without_end_unless_period(cross_net, tmp_path):
+    rou = _routes(tmp_path, '<flow id="open" begin="0" vehsPerHour="360" from="A1B1" to="B1C1"/>')
+    _error(_import(cross_net, rou, "--out", tmp_path / "a"), "<flow id='open'>", "neither end nor number", "--period")
+    _, demand = _ok(cross_net, rou, "--out", tmp_path / "b", "--period", "500")  # the flow runs to the period's end
+    assert demand.rates.tolist() == pytest.approx([0.1])
