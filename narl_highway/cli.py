@@ -80,6 +80,20 @@ def _load(name: str):
         _fail(str(exc))
 
 
+CONTROLLER_HELP = ("signalized | unsignalized | always_go | fcfs | module:attr | path/to/file.py:Name | "
+                   "checkpoint.pt (a plug-in answers the RVs: see narl_highway.controllers)")
+
+
+def _resolve(spec: str, name: str | None = None):
+    """A controller spec resolved (narl_highway.controllers.resolve_controller), or a clear error."""
+    from .controllers import resolve_controller
+
+    try:
+        return resolve_controller(spec, name=name)
+    except (ValueError, FileNotFoundError) as exc:
+        _fail(str(exc))
+
+
 # ---------------------------------------------------------------------------------------
 @scenario_app.command("info")
 def scenario_info(name: str = typer.Argument("colorado_springs", help="scenario name or folder")):
@@ -157,7 +171,7 @@ def _metrics_table(rows: list[tuple[str, dict]], title: str) -> Table:
 @app.command()
 def simulate(
     scenario: str = typer.Argument("colorado_springs"),
-    controller: str = typer.Option("signalized", help="signalized | unsignalized | always_go | fcfs"),
+    controller: str = typer.Option("signalized", help=CONTROLLER_HELP),
     duration: float = typer.Option(1500.0, help="s"),
     step_length: float = typer.Option(1.0, help="s"),
     rv_rate: Optional[float] = typer.Option(None, help="RV share (default 0 for HV baselines, 0.6 otherwise)"),
@@ -171,38 +185,40 @@ def simulate(
     """Run a scenario with a controller and print the metrics table."""
     from tqdm import tqdm
 
-    from .engine.controllers import make_controller
-    from .simulation import make_engine
+    from .controllers import run_episode
+    from .engine.invariants import InvariantViolation
+    from .simulation import check_run_length
 
     _check_numbers(duration=duration, step_length=step_length, rv_rate=rv_rate, demand_scale=demand_scale, zone=zone,
                    warmup=warmup)
     sc = _load(scenario)
-    mode = {"signalized": "signal", "unsignalized": "priority"}.get(controller, "rv")
-    if mode != "rv" and rv_rate:
+    res = _resolve(controller)
+    if not res.answers_rvs and rv_rate:
         # refused rather than warned: under an HV baseline no RV is ever commanded, so the
         # run would measure RV-typed vehicles driving as HVs and look like a controller result
-        _fail(f"--rv-rate is for the RV controllers (always_go, fcfs): with --controller {controller} the RVs "
-              "would never get a command; leave --rv-rate out (HV baselines run with 0 RVs)")
-    ctrl = None
+        _fail(f"--rv-rate is for the RV controllers (always_go, fcfs, plug-ins): with --controller {controller} the "
+              "RVs would never get a command; leave --rv-rate out (HV baselines run with 0 RVs)")
+    rv = rv_rate if rv_rate is not None else res.default_rv_rate
+    engine_options = dict(step_length=step_length, control_zone_length=zone, check_invariants=check_invariants)
+    if res.policy is not None:
+        defaults = dict(step_length=1.0, control_zone_length=30.0, check_invariants=False)
+        changed = [k for k, v in engine_options.items() if v != defaults[k]]
+        if changed:
+            _fail(f"a checkpoint runs with its env's settings; leave out {', '.join('--' + k.replace('_', '-') for k in changed)}")
+        engine_options = {}
     try:
-        if mode == "rv":
-            ctrl = make_controller(controller)
-        rv = rv_rate if rv_rate is not None else (0.0 if mode != "rv" else 0.6)
-        eng = make_engine(sc, duration=duration, seed=seed, rv_rate=rv, demand_scale=demand_scale, junction_mode=mode,
-                          step_length=step_length, control_zone_length=zone,
-                          measure_start=warmup if warmup < duration else 0.0, check_invariants=check_invariants)
-    except ValueError as exc:
+        n_steps = check_run_length(duration, step_length, len(sc.controlled))
+        with tqdm(total=n_steps, desc=f"{sc.name} {res.name}", unit="step", file=sys.stderr) as bar:
+            ep = run_episode(sc, res, seed=seed, duration=duration, rv_rate=rv, demand_scale=demand_scale,
+                             measure_start=warmup if warmup < duration else 0.0,
+                             progress=lambda e: bar.update(e.step_index - bar.n), **engine_options)
+    except InvariantViolation as exc:
+        _fail(f"physics invariant violated: {exc}")
+    except (ValueError, FileNotFoundError) as exc:
         _fail(str(exc))
-    t0 = time.perf_counter()
-    from .engine.invariants import InvariantViolation
-
-    with tqdm(total=eng.n_steps, desc=f"{sc.name} {controller}", unit="step", file=sys.stderr) as bar:
-        try:
-            eng.run(ctrl, progress=lambda e: bar.update(1))
-        except InvariantViolation as exc:
-            _fail(f"physics invariant violated: {exc}")
-    wall = time.perf_counter() - t0
-    s = eng.metrics.summary()
+    wall = ep.wall_s
+    s = ep.metrics
+    controller = res.name
     console.print(_metrics_table([(controller, s)], f"{sc.name}: {duration:g} s, step {step_length:g} s, RV {rv:.0%}, "
                                  f"window {s['window'][0]:g}-{s['window'][1]:g} s"))
     console.print(f"{s['vehicle_updates']:,} vehicle-updates in {wall:.2f} s = {s['vehicle_updates'] / wall:,.0f} /s")
@@ -259,7 +275,7 @@ def bench(
 @app.command()
 def render(
     scenario: str = typer.Argument("colorado_springs"),
-    controller: str = typer.Option("fcfs", help="signalized | unsignalized | always_go | fcfs | PATH to a .pt checkpoint"),
+    controller: str = typer.Option("fcfs", help=CONTROLLER_HELP),
     out: Path = typer.Option(Path("rollout.mp4"), help=".mp4 or .gif (written to a temporary file, then renamed)"),
     duration: float = typer.Option(60.0, help="simulated s shown in the video"),
     speed: float = typer.Option(1.0, help="simulated s per s of video: 1 = real time, 2 = twice as fast; "
@@ -283,18 +299,13 @@ def render(
         _fail(f"--size takes WIDTHxHEIGHT in px such as 720x720, got {size!r}")
     if not (64 <= w <= 4096 and 64 <= h <= 4096):
         _fail(f"--size must be between 64 and 4096 px each way, got {size!r}")
-    ctrl = controller
     env_config = None
     try:
         check_output(out)  # before any work: an unwritable path must not cost a whole render
         name = sc_name(scenario)
-        if Path(controller).suffix == ".pt":
-            from .agents.evaluate import PolicyController
-
-            if not Path(controller).is_file():
-                _fail(f"checkpoint not found: {controller}")
-            ctrl = PolicyController(controller)
-            env_config = {"observation": {"type": ctrl.metadata.get("obs_type", "NARL")}}
+        ctrl = _resolve(controller)
+        if ctrl.policy is not None:
+            env_config = {"observation": {"type": ctrl.policy.metadata.get("obs_type", "NARL")}}
         r = render_rollout(name, ctrl, out, duration=duration, fps=fps, speed=speed, start=start, zoom_intersection=zoom,
                            zoom_radius=zoom_radius, seed=seed, size=(w, h), env_config=env_config)
     except (ValueError, FileNotFoundError) as exc:

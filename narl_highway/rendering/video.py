@@ -25,6 +25,8 @@ Controllers:
 - ``"unsignalized"``: right-of-way rules (HV-Unsignalized; ``rv_rate`` defaults to 0);
 - ``"always_go"``, ``"fcfs"``: the engine's rule-based RV controllers (``rv`` mode,
   ``rv_rate`` defaults to 0.6), asked at every sub-step;
+- any other controller spec (``module:attr``, ``path/to/file.py:Name``, ``checkpoint.pt``)
+  or a :class:`narl_highway.controllers.Resolved` (:mod:`narl_highway.controllers`);
 - a callable ``controller(engine) -> (vehicles, actions)`` answering the engine's
   decision requests (same contract as :mod:`narl_highway.engine.controllers`);
 - an object with ``act_batch(obs, info) -> actions`` (a batched policy on the env's
@@ -45,27 +47,23 @@ import numpy as np
 
 from ..fileio import ordinary_mode
 
-BASELINES = {"signalized": "signalized", "unsignalized": "unsignalized"}
-RULE_CONTROLLERS = ("always_go", "fcfs")
 DEFAULT_FPS = 10.0
 
 
 def _controller_setup(controller):
     """(junction_mode, default rv_rate, engine-level controller or None, batched policy or None)."""
-    if isinstance(controller, str):
-        if controller in BASELINES:
-            return BASELINES[controller], 0.0, None, None
-        if controller in RULE_CONTROLLERS:
-            from ..engine.controllers import make_controller
+    from ..controllers import ControllerError, Resolved, resolve_controller
 
-            return "rv", 0.6, make_controller(controller), None
-        raise ValueError(f"unknown controller {controller!r}; known: {sorted(BASELINES) + list(RULE_CONTROLLERS)}, "
-                         "a callable (engine) -> (vehicles, actions), or an object with act_batch(obs, info)")
+    if isinstance(controller, str):
+        controller = resolve_controller(controller)
+    if isinstance(controller, Resolved):
+        return controller.mode, controller.default_rv_rate, controller.fresh(), controller.policy
     if hasattr(controller, "act_batch"):
         return "rv", 0.6, None, controller
     if callable(controller):
         return "rv", 0.6, controller, None
-    raise TypeError(f"controller must be a name, a callable or a policy with act_batch, got {type(controller).__name__}")
+    raise ControllerError(f"controller must be a spec, a callable or a policy with act_batch, got "
+                          f"{type(controller).__name__}")
 
 
 def _positive(name: str, value) -> float:
