@@ -4,7 +4,10 @@ baseline) beside the fair-accounting figures, and PNG plots.
 
 Methods: ``hv_signalized`` and ``hv_unsignalized`` (all HVs), ``fcfs`` and ``always_go``
 (rule-based RVs), ``local_rl`` and ``narl`` (trained checkpoints, greedy with the noisy
-layers' mean weights). Results are appended to ``results.csv`` one run at a time (written
+layers' mean weights), and plug-ins: a method ``NAME=SPEC`` is a row named ``NAME`` run by
+the controller ``SPEC`` (``module:attr``, ``path/to/file.py:Name``, ``checkpoint.pt``, a
+built-in name; :mod:`narl_highway.controllers`), with the same seeds, window, RV rate and
+columns as every other row. Results are appended to ``results.csv`` one run at a time (written
 atomically), so an interrupted evaluation resumes where it stopped. ``settings.json``
 beside it records what the results depend on (scenario, duration, window, RV rate,
 demand scale, the checkpoints' sha256, the engine's junction-rule revision): resuming
@@ -65,6 +68,7 @@ class EvalArgs:
     backend: str = "light"
     methods: tuple[str, ...] = ("hv_signalized", "hv_unsignalized", "fcfs", "local_rl", "narl")
     checkpoints: dict[str, str] = field(default_factory=dict)  # method -> checkpoint path
+    plugins: dict[str, str] = field(default_factory=dict)  # method name -> controller spec (a row each)
     runs: int = 3
     first_seed: int = 0  # runs use seeds first_seed .. first_seed + runs - 1 (other seeds: held-out checks)
     duration: float = 1500.0  # s
@@ -86,9 +90,19 @@ class EvalArgs:
                                  f"{', '.join(self.methods)}); add it to --methods or drop the checkpoint")
             if not Path(p).exists():
                 raise FileNotFoundError(f"checkpoint for {m!r} not found: {p}")
+        for m, spec in self.plugins.items():
+            if m in known:
+                raise ValueError(f"plug-in name {m!r} is a built-in method's; name it otherwise ({m}2={spec})")
+            if m not in self.methods:
+                raise ValueError(f"plug-in {m}={spec} is given but method {m!r} is not run (methods: "
+                                 f"{', '.join(self.methods)})")
+            method_controller(self, m)  # a spec that does not resolve: a clear error before any run
+        if len(set(self.methods)) != len(self.methods):
+            raise ValueError(f"methods listed twice: {', '.join(self.methods)}")
         for m in self.methods:
-            if m not in known:
-                raise ValueError(f"unknown method {m!r}; known: {sorted(known)}")
+            if m not in known and m not in self.plugins:
+                raise ValueError(f"unknown method {m!r}; known: {sorted(known)}, or NAME=SPEC for a plug-in "
+                                 "controller (module:attr, path/to/file.py:Name, checkpoint.pt)")
             if m in POLICY_METHODS and m not in self.checkpoints:
                 raise ValueError(f"method {m!r} needs a checkpoint (--checkpoint {m}=PATH)")
         if int(self.runs) < 1 or int(self.first_seed) < 0:
@@ -110,36 +124,72 @@ class EvalArgs:
         check_run_size(load_scenario(self.scenario), self.duration, demand_scale=self.demand_scale)
 
 
+def parse_methods(text: str) -> tuple[tuple[str, ...], dict[str, str]]:
+    """``--methods``: comma-separated method names and plug-ins ``NAME=SPEC``; a bare spec
+    (``file.py:Name``, ``module:attr``, ``x.pt``) is named by its attribute or file stem.
+    Returns (methods in order, plug-in name -> spec)."""
+    methods, plugins = [], {}
+    for item in (x.strip() for x in text.split(",")):
+        if not item:
+            continue
+        if "=" in item:
+            name, spec = (x.strip() for x in item.split("=", 1))
+            if not name or not spec:
+                raise ValueError(f"--methods takes NAME=SPEC for a plug-in, got {item!r}")
+        elif ":" in item or item.endswith(".pt"):
+            name, spec = (item.rsplit(":", 1)[1] if ":" in item else Path(item).stem), item
+        else:
+            methods.append(item)
+            continue
+        if name in plugins:
+            raise ValueError(f"plug-in name {name!r} given twice in --methods")
+        methods.append(name)
+        plugins[name] = spec
+    return tuple(methods), plugins
+
+
+def method_controller(args: EvalArgs, method: str):
+    """The resolved controller of ``method`` (:func:`narl_highway.controllers.resolve_controller`)."""
+    from ..controllers import resolve_controller
+
+    if method in args.plugins:
+        return resolve_controller(args.plugins[method], name=method, device=args.device)
+    if method in POLICY_METHODS:
+        return resolve_controller(str(args.checkpoints[method]), name=method, device=args.device)
+    return resolve_controller(method)
+
+
+def plugin_digests(args: EvalArgs) -> dict[str, str]:
+    """method -> sha256 of each plug-in's file (its module's, for module:attr), with its spec:
+    a plug-in edited between two calls must not resume into the same table."""
+    import hashlib
+    import importlib
+
+    out = {}
+    for m, spec in args.plugins.items():
+        if m not in args.methods:
+            continue
+        where = spec.rsplit(":", 1)[0] if ":" in spec else spec
+        path = Path(where) if Path(where).is_file() else None
+        if path is None and ":" in spec:
+            try:
+                path = Path(importlib.import_module(where).__file__ or "")
+            except (ImportError, TypeError):
+                path = None
+        digest = hashlib.sha256(path.read_bytes()).hexdigest() if path is not None and path.is_file() else ""
+        out[m] = f"{spec} sha256:{digest}"
+    return out
+
+
 def run_one(args: EvalArgs, method: str, seed: int) -> dict:
     """One run of one method; returns the flat metrics row (plus per-intersection arrays)."""
-    warmup = args.duration - args.measure_last
-    if method in BASELINES or method in RULES:
-        from ..engine.controllers import make_controller
-        from ..simulation import make_engine
+    from ..controllers import run_episode
 
-        mode = {"hv_signalized": "signal", "hv_unsignalized": "priority"}.get(method, "rv")
-        rv = 0.0 if method in BASELINES else args.rv_rate
-        eng = make_engine(args.scenario, duration=args.duration, seed=seed, rv_rate=rv, demand_scale=args.demand_scale,
-                          backend=args.backend, junction_mode=mode, measure_start=warmup)
-        eng.run(make_controller(method) if method in RULES else None)
-        summary = eng.metrics.summary()
-        if hasattr(eng, "close"):
-            eng.close()
-    else:
-        from .train import make_env, TrainArgs
-
-        policy = PolicyController(args.checkpoints[method], device=args.device)
-        env = make_env(TrainArgs(scenario=args.scenario, backend=args.backend, policy=POLICY_METHODS[method],
-                                 rv_rate=args.rv_rate, duration=args.duration, seed=seed,
-                                 env={"warmup": warmup, "demand_scale": args.demand_scale}))
-        policy.check_env(env)
-        obs, info = env.reset(seed=seed)
-        done = False
-        while not done:
-            obs, _, terminated, truncated, info = env.step(policy.act_batch(obs, info))
-            done = terminated or truncated
-        summary = info["metrics"]
-        env.close()
+    res = method_controller(args, method)
+    summary = run_episode(args.scenario, res, backend=args.backend, seed=seed, duration=args.duration,
+                          measure_start=args.duration - args.measure_last,
+                          rv_rate=args.rv_rate if res.answers_rvs else 0.0, demand_scale=args.demand_scale,
+                          device=args.device, policy_kind=POLICY_METHODS.get(method)).metrics
     row = {"method": method, "seed": seed, "backend": args.backend}
     for key in COLUMNS:
         row[key] = float(summary[key])
@@ -157,8 +207,8 @@ def evaluate(args: EvalArgs, progress: bool = True) -> dict:
     csv_path = out / "results.csv"
     check_settings(out, {"scenario": args.scenario, "duration": args.duration, "measure_last": args.measure_last,
                          "rv_rate": args.rv_rate, "demand_scale": args.demand_scale,
-                         "checkpoints": checkpoint_digests({m: p for m, p in args.checkpoints.items()
-                                                            if m in args.methods})})
+                         "checkpoints": {**checkpoint_digests({m: p for m, p in args.checkpoints.items()
+                                                               if m in args.methods}), **plugin_digests(args)}})
     rows = read_rows(csv_path)
     done = {(r["method"], int(r["seed"]), r["backend"]) for r in rows}
     seeds = range(args.first_seed, args.first_seed + args.runs)
@@ -214,7 +264,7 @@ def results_table(rows: list[dict], args: EvalArgs) -> str:
 
     for m in methods:
         w, sd = _stats(rows, m, "mean_waiting")
-        cells = [LABELS[m], f"{w:.2f} ± {sd:.2f}", f"{PAPER[m]:.2f}" if m in PAPER else "-",
+        cells = [LABELS.get(m, m), f"{w:.2f} ± {sd:.2f}", f"{PAPER[m]:.2f}" if m in PAPER else "-",
                  red(w, ref["hv_signalized"]), red(w, ref["hv_unsignalized"]), red(w, ref["local_rl"])]
         for key, fmt in (("passages", "{:.0f}"), ("arrived", "{:.0f}"), ("insertion_queue", "{:.0f}"),
                          ("total_time_spent_h", "{:.1f}"), ("conflicts_controlled", "{:.0f}"), ("collisions", "{:.0f}"),
@@ -231,9 +281,14 @@ def _per_int(rows, method, key):
     return np.nanmean(np.vstack(arr), axis=0) if arr else None
 
 
+def _order(method: str) -> tuple:
+    """Built-in methods in the table's order, then plug-ins by name."""
+    return (list(LABELS).index(method), "") if method in LABELS else (len(LABELS), method)
+
+
 def plot_per_intersection(rows: list[dict], path: Path) -> None:
     plt = pyplot()
-    methods = sorted({r["method"] for r in rows}, key=list(LABELS).index)
+    methods = sorted({r["method"] for r in rows}, key=_order)
     data = {m: _per_int(rows, m, "per_intersection_waiting") for m in methods}
     data = {m: d for m, d in data.items() if d is not None}
     if not data:
@@ -242,7 +297,7 @@ def plot_per_intersection(rows: list[dict], path: Path) -> None:
     fig, ax = plt.subplots(figsize=(max(8, n * 0.7), 4.5))
     width = 0.8 / len(data)
     for i, (m, d) in enumerate(data.items()):
-        ax.bar(np.arange(n) + i * width, d, width, label=LABELS[m])
+        ax.bar(np.arange(n) + i * width, d, width, label=LABELS.get(m, m))
     ax.set_xticks(np.arange(n) + 0.4 - width / 2, [str(i) for i in range(n)])
     ax.set_xlabel("controlled intersection")
     ax.set_ylabel("mean waiting per passage (s)")
@@ -253,14 +308,14 @@ def plot_per_intersection(rows: list[dict], path: Path) -> None:
 
 def plot_rv_distribution(rows: list[dict], path: Path) -> None:
     plt = pyplot()
-    methods = [m for m in sorted({r["method"] for r in rows}, key=list(LABELS).index) if m not in BASELINES]
+    methods = [m for m in sorted({r["method"] for r in rows}, key=_order) if m not in BASELINES]
     data = {m: _per_int(rows, m, "per_intersection_rv_share") for m in methods}
     data = {m: d for m, d in data.items() if d is not None and np.isfinite(d).any()}
     if not data:
         return
     fig, ax = plt.subplots(figsize=(9, 4.5))
     for m, d in data.items():
-        ax.plot(np.arange(len(d)), d, marker="o", label=f"{LABELS[m]} (spread {np.nanstd(d):.3f})")
+        ax.plot(np.arange(len(d)), d, marker="o", label=f"{LABELS.get(m, m)} (spread {np.nanstd(d):.3f})")
     ax.set_xticks(np.arange(len(next(iter(data.values())))))
     ax.set_xlabel("controlled intersection")
     ax.set_ylabel("RV share in control zones")

@@ -383,7 +383,10 @@ def train(
 def evaluate(
     scenario: str = typer.Option("colorado_springs"),
     backend: str = typer.Option("light", help="light | sumo"),
-    methods: str = typer.Option("hv_signalized,hv_unsignalized,fcfs,local_rl,narl"),
+    methods: str = typer.Option("hv_signalized,hv_unsignalized,fcfs,local_rl,narl",
+                                help="comma-separated: hv_signalized, hv_unsignalized, fcfs, always_go, local_rl, narl, "
+                                     "and plug-ins NAME=SPEC (SPEC: module:attr | path/to/file.py:Name | checkpoint.pt), "
+                                     "each a row of the table named NAME"),
     checkpoint: list[str] = typer.Option([], help="METHOD=PATH, e.g. narl=checkpoints/colorado_narl.pt"),
     runs: int = 3,
     first_seed: int = typer.Option(0, help="seeds first_seed .. first_seed + runs - 1"),
@@ -394,7 +397,7 @@ def evaluate(
     out_dir: Path = typer.Option(Path("runs/evaluate")),
 ):
     """The paper's protocol: a results table (markdown) and PNG plots; resumable."""
-    from .agents.evaluate import EvalArgs, evaluate as run_eval
+    from .agents.evaluate import EvalArgs, evaluate as run_eval, parse_methods
 
     _check_numbers(duration=duration, measure_last=measure_last, rv_rate=rv_rate, demand_scale=demand_scale)
     ckpts = {}
@@ -404,7 +407,8 @@ def evaluate(
         k, v = item.split("=", 1)
         ckpts[k] = v
     try:
-        args = EvalArgs(scenario=sc_name(scenario), backend=backend, methods=tuple(methods.split(",")),
+        method_names, plugins = parse_methods(methods)
+        args = EvalArgs(scenario=sc_name(scenario), backend=backend, methods=method_names, plugins=plugins,
                         checkpoints=ckpts, runs=runs, first_seed=first_seed, duration=duration,
                         measure_last=measure_last, rv_rate=rv_rate, demand_scale=demand_scale, out_dir=str(out_dir))
         with _warnings_as_lines():
