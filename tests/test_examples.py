@@ -22,3 +22,25 @@ def test_example_runs_on_a_small_grid(script):
     m = re.search(r"over (\d+) passages", r.stdout)
     assert m, r.stdout
     assert int(m.group(1)) > 0  # vehicles got through the controlled intersections
+
+
+#: each example's controller, as ``--controller FILE:NAME`` takes it
+CONTROLLERS = {"longest_wait_first.py": "longest_wait_first", "max_pressure.py": "MaxPressure",
+               "platoon.py": "Platoon"}
+
+
+def test_every_example_names_its_controller():
+    assert sorted(p.name for p in EXAMPLES) == sorted(CONTROLLERS)
+
+
+@pytest.mark.parametrize("script", EXAMPLES, ids=lambda p: p.name)
+def test_example_runs_through_the_cli_spec(script):
+    from typer.testing import CliRunner
+
+    from narl_highway.cli import app
+
+    spec = f"{script}:{CONTROLLERS[script.name]}"
+    r = CliRunner().invoke(app, ["simulate", "grid-2x2", "--controller", spec, "--duration", "300"])
+    assert r.exit_code == 0, r.output
+    m = re.search(r"passages in window\s*│\s*(\d+)", r.output)
+    assert m and int(m.group(1)) > 0, r.output
