@@ -125,27 +125,10 @@ class EvalArgs:
 
 
 def parse_methods(text: str) -> tuple[tuple[str, ...], dict[str, str]]:
-    """``--methods``: comma-separated method names and plug-ins ``NAME=SPEC``; a bare spec
-    (``file.py:Name``, ``module:attr``, ``x.pt``) is named by its attribute or file stem.
-    Returns (methods in order, plug-in name -> spec)."""
-    methods, plugins = [], {}
-    for item in (x.strip() for x in text.split(",")):
-        if not item:
-            continue
-        if "=" in item:
-            name, spec = (x.strip() for x in item.split("=", 1))
-            if not name or not spec:
-                raise ValueError(f"--methods takes NAME=SPEC for a plug-in, got {item!r}")
-        elif ":" in item or item.endswith(".pt"):
-            name, spec = (item.rsplit(":", 1)[1] if ":" in item else Path(item).stem), item
-        else:
-            methods.append(item)
-            continue
-        if name in plugins:
-            raise ValueError(f"plug-in name {name!r} given twice in --methods")
-        methods.append(name)
-        plugins[name] = spec
-    return tuple(methods), plugins
+    """``--methods``: see :func:`narl_highway.controllers.parse_named_specs`."""
+    from ..controllers import parse_named_specs
+
+    return parse_named_specs(text, "--methods")
 
 
 def method_controller(args: EvalArgs, method: str):

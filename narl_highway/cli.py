@@ -425,7 +425,8 @@ def validate(
     seeds: Optional[str] = typer.Option(None, help="comma-separated seeds (default 0,1,2; --quick: 0)"),
     scales: Optional[str] = typer.Option(None, help="comma-separated demand scales (default 0.5,0.75,1.0,1.25; --quick: 0.5,1.0)"),
     controllers: Optional[str] = typer.Option(None, help="comma-separated, from hv_signalized,hv_unsignalized,fcfs,always_go "
-                                              "(default all four; --quick: hv_signalized,fcfs)"),
+                                              "(default all four; --quick: hv_signalized,fcfs), and plug-ins NAME=SPEC "
+                                              "(SPEC: module:attr | path/to/file.py:Name | checkpoint.pt)"),
     checkpoint: list[str] = typer.Option([], help="METHOD=PATH: also validate a trained policy, e.g. narl=runs/x/checkpoint.pt"),
     duration: Optional[float] = typer.Option(None, help="simulated s per run (default 1500; --quick: 300)"),
     measure_last: Optional[float] = typer.Option(None, help="s at the end of each run that are measured (default 1000; --quick: 200)"),
@@ -454,14 +455,23 @@ def validate(
             _fail(f"--checkpoint takes METHOD=PATH, got {item!r}")
         k, v = item.split("=", 1)
         ckpts[k.strip()] = v
+    controller_names, plugins = None, {}
+    if controllers is not None:
+        from .controllers import parse_named_specs
+
+        try:
+            names, plugins = parse_named_specs(controllers, "--controllers")
+        except ValueError as exc:
+            _fail(str(exc))
+        controller_names = [c for c in names if c not in plugins]
     seed_list = floats(seeds, "seeds")
     if seed_list is not None and any(s != int(s) for s in seed_list):
         _fail(f"--seeds takes comma-separated integers, got {seeds!r}")
     try:
         args = resolve_args(quick, scenario=scenario, seeds=None if seed_list is None else [int(s) for s in seed_list],
                             scales=floats(scales, "scales"),
-                            controllers=None if controllers is None else [c.strip() for c in controllers.split(",") if c.strip()],
-                            checkpoints=ckpts, duration=duration, measure_last=measure_last, rv_rate=rv_rate,
+                            controllers=controller_names, plugins=plugins or None, checkpoints=ckpts,
+                            duration=duration, measure_last=measure_last, rv_rate=rv_rate,
                             out_dir=None if out_dir is None else str(out_dir), workers=workers, timeout=timeout)
         sc = _load(args.scenario)  # a clear error for an unknown scenario before any work
         args.validate()

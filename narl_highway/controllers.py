@@ -215,6 +215,31 @@ def resolve_controller(spec: str, name: str | None = None, device: str = "auto")
     return Resolved(label, spec, "rv", controller=obj, path=path)
 
 
+def parse_named_specs(text: str, option: str = "--methods") -> tuple[tuple[str, ...], dict[str, str]]:
+    """A comma-separated list of method names and plug-ins ``NAME=SPEC`` (``narl evaluate
+    --methods``, ``narl validate --controllers``); a bare spec
+    (``file.py:Name``, ``module:attr``, ``x.pt``) is named by its attribute or file stem.
+    Returns (methods in order, plug-in name -> spec)."""
+    methods, plugins = [], {}
+    for item in (x.strip() for x in text.split(",")):
+        if not item:
+            continue
+        if "=" in item:
+            name, spec = (x.strip() for x in item.split("=", 1))
+            if not name or not spec:
+                raise ValueError(f"{option} takes NAME=SPEC for a plug-in, got {item!r}")
+        elif ":" in item or item.endswith(".pt"):
+            name, spec = (item.rsplit(":", 1)[1] if ":" in item else Path(item).stem), item
+        else:
+            methods.append(item)
+            continue
+        if name in plugins:
+            raise ValueError(f"plug-in name {name!r} given twice in {option}")
+        methods.append(name)
+        plugins[name] = spec
+    return tuple(methods), plugins
+
+
 @dataclass
 class Episode:
     """The result of :func:`run_episode`."""

@@ -223,3 +223,21 @@ def test_render_takes_a_plugin_spec(tmp_path):
     assert out.is_file() and out.stat().st_size > 0
     r = invoke("render", "grid-1x1", "--controller", "nosuch.py:X", "--duration", "5", "--out", tmp_path / "w.gif")
     assert failed_cleanly(r, "controller file not found") and not (tmp_path / "w.gif").exists()
+
+
+def test_validate_runs_a_plugin_on_both_backends(tmp_path):
+    pytest.importorskip("libsumo")
+    from narl_highway.validation.sweep import read_rows
+
+    out = tmp_path / "val"
+    spec = f"{ROOT / 'examples' / 'max_pressure.py'}:MaxPressure"
+    r = invoke("validate", "--quick", "--scales", "1.0", "--controllers", f"mp={spec}", "--out-dir", out)
+    assert r.exit_code == 0, r.output
+    rows = read_rows(out / "results.csv")
+    assert sorted((x["controller"], x["backend"], x["status"]) for x in rows) == [("mp", "light", "ok"), ("mp", "sumo", "ok")]
+    assert all(x["checkpoint"] == spec for x in rows)  # the spec is in the row key
+    light = next(x for x in rows if x["backend"] == "light")
+    assert light["mean_waiting"] == run_episode("grid-2x2", spec, seed=0, duration=300.0,
+                                                measure_start=100.0).metrics["mean_waiting"]
+    bad = invoke("validate", "--quick", "--controllers", "fcfs=x.py:A", "--out-dir", tmp_path / "v2")
+    assert failed_cleanly(bad, "taken"), bad.output

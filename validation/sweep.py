@@ -2,7 +2,8 @@
 
 A *point* is ``(controller, scale, seed, backend)``; :class:`ValidateArgs` lists the
 requested ones and gives each its row key (the point plus the settings its numbers
-depend on: scenario, duration, measurement window, RV rate, checkpoint path), so
+depend on: scenario, duration, measurement window, RV rate, checkpoint path or plug-in
+spec), so
 different settings can share a results folder without mixing. :func:`run_point` makes
 one run (module-level, so that it runs in a spawned process for SUMO);
 :func:`run_missing` runs the requested points that have no ok row and rewrites the CSV
@@ -25,7 +26,8 @@ __all__ = ["ValidateArgs", "QUICK", "FULL", "RULE_CONTROLLERS", "HV_ONLY", "BACK
            "METRIC_COLUMNS", "COLUMNS", "resolve_args", "preflight", "run_point", "run_missing", "missing_points",
            "label", "row_key", "read_rows", "write_rows"]
 
-#: controller -> (junction mode, uses the RV rate, rule controller name or None)
+#: controller -> (junction mode, uses the RV rate, rule controller name or None); a run
+#: resolves its controller with narl_highway.controllers.resolve_controller
 RULE_CONTROLLERS = {
     "hv_signalized": ("signal", False, None),
     "hv_unsignalized": ("priority", False, None),
@@ -62,6 +64,7 @@ class ValidateArgs:
     scales: tuple[float, ...] = FULL["scales"]
     controllers: tuple[str, ...] = FULL["controllers"]
     checkpoints: dict[str, str] = field(default_factory=dict)  # method name -> checkpoint path (a controller each)
+    plugins: dict[str, str] = field(default_factory=dict)  # method name -> controller spec (a controller each)
     duration: float = FULL["duration"]  # s simulated per run
     measure_last: float = FULL["measure_last"]  # s at the end of each run where the metrics are measured
     rv_rate: float = 0.6  # RV share for the RV controllers (HV-only controllers: 0)
@@ -72,8 +75,9 @@ class ValidateArgs:
 
     @property
     def methods(self) -> tuple[str, ...]:
-        """The controllers, then the checkpoint policies (in the order given)."""
-        return tuple(self.controllers) + tuple(m for m in self.checkpoints if m not in self.controllers)
+        """The controllers, then the checkpoint policies, then the plug-ins (in the order given)."""
+        return (tuple(self.controllers) + tuple(m for m in self.checkpoints if m not in self.controllers)
+                + tuple(m for m in self.plugins if m not in self.controllers and m not in self.checkpoints))
 
     @property
     def measure_start(self) -> float:
@@ -91,6 +95,12 @@ class ValidateArgs:
                 raise ValueError(f"bad checkpoint name {m!r}")
             if not Path(p).is_file():
                 raise FileNotFoundError(f"checkpoint for {m!r} not found: {p}")
+        for m, spec in self.plugins.items():
+            if m in RULE_CONTROLLERS or m in self.checkpoints or not m or "," in m:
+                raise ValueError(f"plug-in name {m!r} is taken or empty; name it otherwise")
+            from narl_highway.controllers import resolve_controller
+
+            resolve_controller(spec, name=m, device=self.device)  # a clear error before any run
         if not self.methods:
             raise ValueError("no controllers to validate")
         if len(set(self.controllers)) != len(self.controllers):
@@ -120,7 +130,7 @@ class ValidateArgs:
 
     def key(self, controller: str, scale: float, seed: int, backend: str) -> tuple:
         return (self.scenario, float(self.duration), float(self.measure_last), float(self.rv_rate), controller,
-                self.checkpoints.get(controller, ""), float(scale), int(seed), backend)
+                self.checkpoints.get(controller, "") or self.plugins.get(controller, ""), float(scale), int(seed), backend)
 
 
 def resolve_args(quick: bool = False, **given: Any) -> ValidateArgs:
@@ -131,8 +141,9 @@ def resolve_args(quick: bool = False, **given: Any) -> ValidateArgs:
         base[k] = tuple(base[k])
     base["seeds"] = tuple(int(s) for s in base["seeds"])
     base["scales"] = tuple(float(s) for s in base["scales"])
-    if "checkpoints" in base:
-        base["checkpoints"] = dict(base["checkpoints"])
+    for k in ("checkpoints", "plugins"):
+        if k in base:
+            base[k] = dict(base[k])
     return ValidateArgs(**base)
 
 
@@ -151,39 +162,26 @@ def _flat(summary: dict) -> dict:
 
 
 def run_point(scenario: str, controller: str, backend: str, seed: int, scale: float, duration: float,
-              measure_start: float, rv_rate: float, checkpoint: str | None = None, device: str = "cpu") -> dict:
+              measure_start: float, rv_rate: float, checkpoint: str | None = None, device: str = "cpu",
+              plugin: str | None = None) -> dict:
     """One run; returns the flat metrics (``METRIC_COLUMNS``, per-intersection arrays as
     text), ``sumo_version`` and ``wall_s`` (seconds in the run loop) / ``wall_total_s``
-    (build + run + close). Module-level, so it runs in a spawned process for SUMO."""
+    (build + run + close). ``controller`` is a built-in name, run by the checkpoint or
+    plug-in spec when one is given. Module-level, so it runs in a spawned process for SUMO."""
+    from narl_highway.controllers import resolve_controller, run_episode
+
     t_total = time.perf_counter()
-    if checkpoint:
-        summary, wall = _run_policy(scenario, checkpoint, backend, seed, scale, duration, measure_start, rv_rate, device)
-    else:
-        summary, wall = _run_rule(scenario, controller, backend, seed, scale, duration, measure_start, rv_rate)
-    out = _flat(summary)
-    out["wall_s"] = wall
+    res = resolve_controller(checkpoint or plugin or controller, name=controller, device=device)
+    if res.policy is not None:
+        import torch
+
+        torch.set_num_threads(1)
+    ep = run_episode(scenario, res, backend=backend, seed=seed, duration=duration, measure_start=measure_start,
+                     rv_rate=rv_rate if res.answers_rvs else 0.0, demand_scale=scale, device=device)
+    out = _flat(ep.metrics)
+    out["wall_s"] = ep.wall_s
     out["wall_total_s"] = time.perf_counter() - t_total
     return out
-
-
-def _run_rule(scenario, controller, backend, seed, scale, duration, measure_start, rv_rate):
-    from narl_highway.engine.controllers import make_controller
-
-    mode, uses_rv, rule = RULE_CONTROLLERS[controller]
-    kw = dict(duration=duration, seed=seed, rv_rate=rv_rate if uses_rv else 0.0, demand_scale=scale,
-              junction_mode=mode, measure_start=measure_start)
-    from narl_highway.simulation import make_engine
-
-    eng = make_engine(scenario, backend=backend, **kw)
-    try:
-        t0 = time.perf_counter()
-        eng.run(make_controller(rule) if rule else None)
-        wall = time.perf_counter() - t0
-        summary = eng.metrics.summary()
-    finally:
-        if hasattr(eng, "close"):
-            eng.close()
-    return summary, wall
 
 
 def _policy_env(scenario: str, policy, backend: str, seed: int, scale: float, duration: float, measure_start: float,
@@ -194,29 +192,6 @@ def _policy_env(scenario: str, policy, backend: str, seed: int, scale: float, du
     kind = meta.get("policy") or {"NARL": "narl", "LocalRL": "local"}.get(meta.get("obs_type"), "narl")
     return make_env(TrainArgs(scenario=scenario, backend=backend, policy=kind, rv_rate=rv_rate, duration=duration,
                               seed=seed, env={"warmup": measure_start, "demand_scale": scale}))
-
-
-def _run_policy(scenario, checkpoint, backend, seed, scale, duration, measure_start, rv_rate, device):
-    import torch
-
-    from narl_highway.agents.evaluate import PolicyController
-
-    torch.set_num_threads(1)
-    policy = PolicyController(checkpoint, device=device)
-    env = _policy_env(scenario, policy, backend, seed, scale, duration, measure_start, rv_rate)
-    try:
-        policy.check_env(env)
-        t0 = time.perf_counter()
-        obs, info = env.reset(seed=seed)
-        done = False
-        while not done:
-            obs, _, terminated, truncated, info = env.step(policy.act_batch(obs, info))
-            done = terminated or truncated
-        wall = time.perf_counter() - t0
-        summary = info["metrics"]
-    finally:
-        env.close()
-    return summary, wall
 
 
 # ================================================================================ preflight
@@ -253,7 +228,8 @@ def preflight(args: ValidateArgs) -> str:
 def _point_kwargs(args: ValidateArgs, controller: str, scale: float, seed: int, backend: str) -> dict:
     return dict(scenario=args.scenario, controller=controller, backend=backend, seed=int(seed), scale=float(scale),
                 duration=float(args.duration), measure_start=args.measure_start, rv_rate=float(args.rv_rate),
-                checkpoint=args.checkpoints.get(controller) or None, device=args.device)
+                checkpoint=args.checkpoints.get(controller) or None, device=args.device,
+                plugin=args.plugins.get(controller) or None)
 
 
 def run_missing(args: ValidateArgs, rows: list[dict], csv_path: str | Path, runner: Callable = run_point,
@@ -326,7 +302,8 @@ def _warm_up(args: ValidateArgs) -> None:
     from narl_highway.engine.controllers import make_controller
     from narl_highway.simulation import make_engine
 
-    for mode, uses_rv, rule in {RULE_CONTROLLERS[m] for m in args.controllers}:
+    modes = {RULE_CONTROLLERS[m] for m in args.controllers} | ({RULE_CONTROLLERS["always_go"]} if args.plugins else set())
+    for mode, uses_rv, rule in modes:
         try:
             eng = make_engine(args.scenario, duration=min(30.0, float(args.duration)), seed=0,
                               rv_rate=float(args.rv_rate) if uses_rv else 0.0, junction_mode=mode, measure_start=0.0)
