@@ -19,6 +19,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from narl_highway.controllers import junction_mode
 from narl_highway.fileio import atomic_write_csv
 from narl_highway.results_folder import read_results_csv
 
@@ -26,14 +27,10 @@ __all__ = ["ValidateArgs", "QUICK", "FULL", "RULE_CONTROLLERS", "HV_ONLY", "BACK
            "METRIC_COLUMNS", "COLUMNS", "resolve_args", "preflight", "run_point", "run_missing", "missing_points",
            "label", "row_key", "read_rows", "write_rows"]
 
-#: controller -> (junction mode, uses the RV rate, rule controller name or None); a run
-#: resolves its controller with narl_highway.controllers.resolve_controller
-RULE_CONTROLLERS = {
-    "hv_signalized": ("signal", False, None),
-    "hv_unsignalized": ("priority", False, None),
-    "fcfs": ("rv", True, "fcfs"),
-    "always_go": ("rv", True, "always_go"),
-}
+#: controller -> (junction mode, uses the RV rate, rule controller name or None), from the
+#: one name -> mode mapping (narl_highway.controllers.junction_mode)
+RULE_CONTROLLERS = {name: (junction_mode(name), junction_mode(name) == "rv", name if junction_mode(name) == "rv" else None)
+                    for name in ("hv_signalized", "hv_unsignalized", "fcfs", "always_go")}
 HV_ONLY = ("hv_signalized", "hv_unsignalized")
 BACKENDS = ("light", "sumo")
 
