@@ -453,9 +453,10 @@ def transitions(act, t_end, state, lane, pos, speed, k, arrive_time, length, rou
                     t, _ = choose_lane(v, k[v] + 1, route_base, route_len, route_edges, edge_lane_ptr, edge_lanes,
                                        lane_passenger, conn_key, conn_to_lane, n_edges, exit_room, lane_length,
                                        strategic_lookahead, link_to_lane[link])
+                if t < 0:
+                    t = link_to_lane[link]
                 exit_target[v] = t
-                if t >= 0:
-                    exit_room[t] = min(exit_room[t], excess - link_length[link] - length[v])
+                exit_room[t] = min(exit_room[t], excess - link_length[link] - length[v])
                 entry_vehicle[n_entries] = v
                 entry_link[n_entries] = link
                 n_entries += 1
