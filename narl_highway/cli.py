@@ -172,6 +172,42 @@ def scenario_import(
                   f"{d['total_rate_veh_per_s'] * 3600:.0f} veh/h over a period of {d['period_s']:g} s")
 
 
+@scenario_app.command("list")
+def scenario_list():
+    """The built-in scenarios: shipped, suite (real networks) and generated at first use, with size and licence."""
+    from .scenario import builtin_dir, read_scenario_folder
+    from .scenarios import default_cache_dir
+    from .scenarios.suite import entries
+
+    rows = [{"name": "colorado_springs", "kind": "built in", "folder": builtin_dir() / "colorado_springs",
+             "licence": "ODbL-1.0", "source": "OpenStreetMap; the NARL paper's demand"}]
+    rows += [{"name": "grid-RxC", "kind": "generated at first use", "folder": None,
+              "licence": "generated", "source": "netgenerate grid, e.g. grid-3x3"}]
+    rows += entries()
+    t = Table(title=f"scenarios (generated ones are cached in {default_cache_dir()})")
+    t.add_column("name", no_wrap=True)
+    for col in ("kind", "junctions", "controlled", "veh/h", "source", "licence"):
+        t.add_column(col, overflow="fold")
+    for r in rows:
+        size = ("-", "-", "-")
+        if r["folder"] is not None:
+            sc = read_scenario_folder(r["folder"])
+            # junction count from the net's own ids, without compiling it (a list must stay quick)
+            size = (str(_count_junctions(sc.net_path("signalized"))), str(len(sc.controlled)),
+                    f"{sc.demand.total_rate * 3600:.0f}")
+        t.add_row(r["name"], r["kind"], *size, r["source"], r["licence"])
+    console.print(t)
+
+
+def _count_junctions(net: Path) -> int:
+    import gzip
+    import xml.etree.ElementTree as ET
+
+    opener = gzip.open if str(net).endswith(".gz") else open
+    with opener(net, "rb") as f:
+        return sum(1 for _, el in ET.iterparse(f) if el.tag == "junction" and el.get("type") != "internal")
+
+
 @scenario_app.command("plot")
 def scenario_plot(name: str = typer.Argument("colorado_springs"), out: Path = typer.Option(Path("map.png"), help="PNG file")):
     """Draw the network with the controlled intersections marked and numbered (numbers never overlap)."""

@@ -97,8 +97,10 @@ def builtin_dir() -> Path:
 
 
 def known_scenarios() -> list[str]:
+    from .scenarios.suite import GENERATED, committed_names
+
     names = sorted(p.parent.name for p in builtin_dir().glob("*/scenario.json"))
-    return names + ["grid-RxC (e.g. grid-3x3)"]
+    return names + committed_names() + list(GENERATED) + ["grid-RxC (e.g. grid-3x3)"]
 
 
 def grid_size(name: str) -> tuple[int, int] | None:
@@ -107,8 +109,15 @@ def grid_size(name: str) -> tuple[int, int] | None:
     return (int(m.group(1)), int(m.group(2))) if m else None
 
 
+def _generated(name: str) -> bool:
+    from .scenarios.suite import GENERATED
+
+    return name in GENERATED
+
+
 def load_scenario(name_or_path: str | Path) -> Scenario:
-    """Load a scenario by built-in name (``colorado_springs``, ``grid-3x3``) or folder path."""
+    """Load a scenario by built-in name (``colorado_springs``, ``grid-3x3``, a suite name such as
+    ``cologne8`` or ``spider-4x3``: see :mod:`narl_highway.scenarios.suite`) or folder path."""
     text = str(name_or_path)
     grid = grid_size(text)
     if grid:
@@ -117,6 +126,12 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         folder = ensure_grid(*grid)
     elif (builtin_dir() / text / "scenario.json").exists():
         folder = builtin_dir() / text
+    elif (builtin_dir() / "suite" / text / "scenario.json").exists():  # scenarios/suite/<name>
+        folder = builtin_dir() / "suite" / text
+    elif _generated(text):
+        from .scenarios.suite import ensure_generated
+
+        folder = ensure_generated(text)
     elif Path(text).is_dir() or Path(text).name == "scenario.json":
         folder = Path(text) if Path(text).is_dir() else Path(text).parent
     else:
