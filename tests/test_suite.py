@@ -63,8 +63,14 @@ def test_generated_network_builds_imports_and_runs(tmp_path):
     assert (again / "demand.csv").read_bytes() == (folder / "demand.csv").read_bytes()
 
 
-def test_scenario_list_lists_every_scenario():
-    res = CliRunner().invoke(app, ["scenario", "list"], env={"COLUMNS": "200"})
+def test_scenario_list_lists_every_scenario(monkeypatch):
+    from rich.console import Console
+
+    import narl_highway.cli as cli
+
+    # the CLI's console takes its width when first imported: a wide one keeps each cell on one line
+    monkeypatch.setattr(cli, "console", Console(width=250))
+    res = CliRunner().invoke(app, ["scenario", "list"])
     assert res.exit_code == 0, res.output
     for name in ["colorado_springs", "grid-RxC", *suite.REAL, *suite.GENERATED]:
         assert name in res.output
