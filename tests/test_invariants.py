@@ -176,3 +176,13 @@ def test_simulate_check_invariants_flag_runs_clean():
                                  "--warmup", "100", "--check-invariants"])
     assert r.exit_code == 0, r.output
     assert "merge overlaps" in r.output
+
+
+@pytest.mark.parametrize("scenario,controller", [("cologne3", "fcfs"), ("spider-4x3", "unsignalized"),
+                                                 ("grid-3x3-rbl", "signalized")])
+def test_no_vehicle_is_inserted_in_front_of_one_that_cannot_stop_for_it(scenario, controller):
+    # on these suite networks a vehicle was inserted at the start of a lane that another
+    # was about to enter from a junction at 13-14 m/s, 1-5 m away: it braked at 9-12.8
+    # m/s² (each case failed the checks before insertion looked at the incoming vehicles)
+    s = _run_checked(scenario, controller, 300.0).metrics.summary()
+    assert s["merge_overlaps"] == 0 and s["inserted"] > 0

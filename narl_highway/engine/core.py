@@ -91,6 +91,10 @@ class Engine:
         # lane a vehicle inside a junction will leave it onto (chosen as it enters); on a
         # normal lane, the choice its look-ahead made for the next junction (-1: none)
         self.exit_target = np.full(n, -1, np.int32)
+        # per lane, how far short of its start the vehicles about to enter it from a junction
+        # can stop (m; inf: none coming): a vehicle is not inserted in front of one that
+        # could not stop for it, as SUMO checks an insertion's followers
+        self._incoming_spare = np.full(graph.n_lanes, _INF)
         types = [c.rv if rv else c.hv for rv in self.is_rv.tolist()] if n else []
         self.length = np.array([t.length for t in types], dtype=np.float64)
         self.min_gap = np.array([t.min_gap for t in types], dtype=np.float64)
@@ -229,7 +233,7 @@ class Engine:
                         self.insert_time, self.length, self.min_gap, self.speed_factor, self.route_base,
                         self.route_len, r.edges, g.edge_lane_ptr, g.edge_lanes, g.lane_passenger, g.lane_speed,
                         g.conn_key, g.conn_to_lane, g.n_edges, self._lane_rear_space(), g.lane_length,
-                        self.config.strategic_lookahead)
+                        self.config.strategic_lookahead, self._incoming_spare)
 
     def _lane_rear_space(self) -> np.ndarray:
         """Per lane: free length from its start to the rearmost vehicle's rear (lane length if empty)."""
@@ -405,6 +409,11 @@ class Engine:
         # never pass through the leader, never overshoot a line it must halt at
         v_new = np.minimum(v_new, np.maximum(hard_gap, 0.0) / dt)
         v_new = np.minimum(v_new, np.maximum(stop_dist - c.stop_line_margin, 0.0) / dt)
+        self._incoming_spare = np.full(g.n_lanes, _INF)
+        if len(q_row):
+            vq = v_new[q_row]
+            spare = -q_vpos - vq * dt - vq * vq / (2.0 * self.decel[q_veh])
+            np.minimum.at(self._incoming_spare, q_target, spare)
         self.speed[act] = v_new
         self.pos[act] = pos + v_new * dt
         self.stand_time[act] = np.where(v_new < c.waiting_speed, self.stand_time[act] + dt, 0.0)

@@ -329,9 +329,13 @@ def lane_rear_space(act, lane, pos, length, lane_length):
 @njit(cache=True)
 def insert_vehicles(cand, time_now, depart_speed, state, lane, pos, speed, k, insert_time, length, min_gap,
                     speed_factor, route_base, route_len, route_edges, edge_lane_ptr, edge_lanes, lane_passenger,
-                    lane_speed, conn_key, conn_to_lane, n_edges, rear, lane_length, strategic_lookahead):
+                    lane_speed, conn_key, conn_to_lane, n_edges, rear, lane_length, strategic_lookahead,
+                    incoming_spare):
     """Insert due departures (``cand``, in departure order) FIFO per origin edge: a vehicle
-    that finds no room blocks the ones behind it on the same edge this step."""
+    that finds no room blocks the ones behind it on the same edge this step. Room is the
+    free length at the lane's start and, behind it, ``incoming_spare``: a vehicle about to
+    enter the lane from a junction must be able to stop (at its comfortable deceleration)
+    at least a minimum gap short of the new vehicle's rear, which stands at the lane's start."""
     blocked = np.zeros(edge_lane_ptr.shape[0] - 1, np.bool_)
     inserted = 0
     for i in range(cand.shape[0]):
@@ -341,7 +345,7 @@ def insert_vehicles(cand, time_now, depart_speed, state, lane, pos, speed, k, in
             continue
         ln, space = choose_lane(v, 0, route_base, route_len, route_edges, edge_lane_ptr, edge_lanes, lane_passenger,
                                 conn_key, conn_to_lane, n_edges, rear, lane_length, strategic_lookahead)
-        if ln < 0 or space < length[v] + min_gap[v]:
+        if ln < 0 or space < length[v] + min_gap[v] or incoming_spare[ln] < min_gap[v]:
             blocked[edge] = True
             continue
         state[v] = 1
