@@ -15,6 +15,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+from contextlib import contextmanager
 import xml.etree.ElementTree as ET
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -119,6 +120,26 @@ def _apply_umask(folder: Path) -> None:
     for p in folder.iterdir():
         if p.is_file():
             os.chmod(p, 0o666 & ~mask)
+
+
+@contextmanager
+def staged_folder(out_dir: Path, work_prefix: str, work_beside: bool = False):
+    """Build a scenario folder off to the side: yields ``(tmp, work)``, a staging folder
+    beside ``out_dir`` and a scratch folder (beside it too with ``work_beside``, else in
+    the system's temporary directory). On success the staging folder replaces
+    ``out_dir`` (:func:`replace_dir_atomically`); on any failure it is removed and
+    ``out_dir`` is left as it was; the scratch folder is always removed."""
+    out_dir = Path(out_dir)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
+    work = Path(tempfile.mkdtemp(prefix=work_prefix, dir=out_dir.parent if work_beside else None))
+    try:
+        yield tmp, work
+        replace_dir_atomically(tmp, out_dir)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
 
 
 def replace_dir_atomically(tmp_dir: Path, out_dir: Path) -> None:

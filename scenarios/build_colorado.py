@@ -23,9 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -33,7 +31,7 @@ from pathlib import Path
 from narl_highway.demand import DemandTable
 
 from . import BUILTIN_DIR
-from ._tools import foe_handover, green_foe_pairs, read_net, read_net_tables, replace_dir_atomically, sha256_file, sumo_version
+from ._tools import foe_handover, green_foe_pairs, read_net, read_net_tables, staged_folder, sha256_file, sumo_version
 from .importer import build_variants, make_static, read_demand, tls_junctions  # noqa: F401 (make_static: kept importable here)
 from .importer import verify as importer_verify
 
@@ -67,9 +65,7 @@ def build(source: Path, out_dir: Path, period: float = SOURCE_PERIOD_S, verbose:
     log = (lambda *a: print(*a, file=sys.stderr)) if verbose else (lambda *a: None)
     t0 = time.perf_counter()
     out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
-    work = Path(tempfile.mkdtemp(prefix="colorado-build-"))
-    try:
+    with staged_folder(out_dir, "colorado-build-") as (tmp, work):
         # 1-2. the two variants, from inputs under relative names (so SUMO's config comment
         # holds no absolute path): the importer's steps
         done = build_variants(src_net, work, tmp, log, tag="colorado")
@@ -145,12 +141,6 @@ def build(source: Path, out_dir: Path, period: float = SOURCE_PERIOD_S, verbose:
         }
         (tmp / "scenario.json").write_text(json.dumps(meta, indent=1) + "\n", encoding="utf-8")
         (tmp / "README.md").write_text(render_readme(meta), encoding="utf-8")
-        replace_dir_atomically(tmp, out_dir)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    finally:
-        shutil.rmtree(work, ignore_errors=True)
     log(f"[colorado] wrote {out_dir} in {time.perf_counter() - t0:.1f} s")
     return meta
 

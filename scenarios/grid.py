@@ -40,8 +40,6 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -49,7 +47,7 @@ import numpy as np
 from narl_highway.demand import DemandTable
 
 from ._tools import (
-    read_net, read_net_tables, green_foe_pairs, replace_dir_atomically, route_problems, run_tool, sha256_file,
+    read_net, read_net_tables, green_foe_pairs, staged_folder, route_problems, run_tool, sha256_file,
     sumo_version, write_normalized_gz,
 )
 
@@ -135,9 +133,7 @@ def build_grid(
 
     out_dir = Path(out_dir).resolve()
     out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
-    work = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.work-", dir=out_dir.parent))
-    try:
+    with staged_folder(out_dir, f".{out_dir.name}.work-", work_beside=True) as (tmp, work):
         base = [
             "netgenerate", "--grid", "--grid.x-number", str(cols), "--grid.y-number", str(rows),
             "--grid.length", repr(block_length), "--grid.attach-length", repr(block_length),
@@ -203,12 +199,6 @@ def build_grid(
             },
         }
         (tmp / "scenario.json").write_text(json.dumps(meta, indent=1) + "\n", encoding="utf-8")
-        replace_dir_atomically(tmp, out_dir)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    finally:
-        shutil.rmtree(work, ignore_errors=True)
     return out_dir
 
 

@@ -30,7 +30,6 @@ import json
 import re
 import shutil
 import sys
-import tempfile
 import time
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -41,7 +40,7 @@ import numpy as np
 from narl_highway.demand import DemandTable, RouteFileDemand, read_sumo_demand
 
 from ._tools import (
-    count_warnings, read_net, read_net_tables, replace_dir_atomically, route_problems, run_tool, sha256_file,
+    count_warnings, read_net, read_net_tables, staged_folder, route_problems, run_tool, sha256_file,
     sumo_version, write_normalized_gz,
 )
 
@@ -391,9 +390,7 @@ def import_scenario(net: str | Path, routes: Sequence[str | Path], out: str | Pa
     t0 = time.perf_counter()
     out = out.resolve()
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
-    work = Path(tempfile.mkdtemp(prefix="narl-import-"))
-    try:
+    with staged_folder(out, "narl-import-") as (tmp, work):
         done = build_variants(net, work, tmp, log)
         src = work / done["source_name"]
         ref = read_net(src)
@@ -456,12 +453,6 @@ def import_scenario(net: str | Path, routes: Sequence[str | Path], out: str | Pa
         if licence is not None:
             meta["license"] = licence
         (tmp / "scenario.json").write_text(json.dumps(meta, indent=1) + "\n", encoding="utf-8")
-        replace_dir_atomically(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    finally:
-        shutil.rmtree(work, ignore_errors=True)
     log(f"[import] wrote {out} in {time.perf_counter() - t0:.1f} s")
     return meta
 
