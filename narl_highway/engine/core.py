@@ -322,7 +322,6 @@ class Engine:
         # the exit lane a front vehicle saw is the one it takes if it enters in this step
         outside = ~g.lane_internal[lane[fi]]
         self.exit_target[fv[outside]] = exit_lane[outside]
-        self._exit_room = rear_space
         # --- junction decisions ----------------------------------------------------------
         # At the line of each of the next links on a front vehicle's way (not only the
         # first: over a short lane, or from inside a small junction, the next line is within
@@ -417,7 +416,7 @@ class Engine:
         self.speed[act] = v_new
         self.pos[act] = pos + v_new * dt
         self.stand_time[act] = np.where(v_new < c.waiting_speed, self.stand_time[act] + dt, 0.0)
-        self._transitions(act)
+        self._transitions(act, rear_space)
 
     def _junction_blocked(self, act, veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exit_to, app_veh,
                           app_link, app_dist, lane_rear, lane_rear_speed):
@@ -453,14 +452,15 @@ class Engine:
         return out
 
     # ================================================================================
-    def _transitions(self, act: np.ndarray) -> None:
-        """Carry vehicles past lane ends: into junctions, out of them, or off the network."""
+    def _transitions(self, act: np.ndarray, exit_room: np.ndarray) -> None:
+        """Carry vehicles past lane ends: into junctions, out of them, or off the network.
+        ``exit_room``: the free space per lane that this step's exit-lane choices saw."""
         g, r = self.graph, self.routes
         veh, link, merged = transitions(
             act, self.time + self.dt, self.state, self.lane, self.pos, self.speed, self.k, self.arrive_time,
             self.length, self.route_base, self.route_len, r.edges, g.lane_internal, g.lane_next, g.lane_length,
             g.lane_passenger, g.lane_edge, g.edge_lane_ptr, g.edge_lanes, g.conn_key, g.conn_to_lane, g.conn_link,
-            g.n_edges, g.link_first_lane, g.link_length, g.link_to_lane, self._lane_rear_space(), self._exit_room,
+            g.n_edges, g.link_first_lane, g.link_length, g.link_to_lane, self._lane_rear_space(), exit_room,
             self.config.strategic_lookahead, self.exit_target, self.dt)
         self.metrics.record_merge_overlaps(np.unique(merged))
         if len(veh):
