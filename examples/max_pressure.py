@@ -9,7 +9,6 @@ wait. Written against the public controller protocol (:mod:`narl_highway.control
     narl simulate grid-2x2 --controller examples/max_pressure.py:MaxPressure --duration 300
     python examples/max_pressure.py [SCENARIO] [DURATION_S]
 """
-import sys
 
 import numpy as np
 
@@ -44,11 +43,6 @@ class MaxPressure:
 
 
 if __name__ == "__main__":
-    from narl_highway.controllers import run_episode
+    from narl_highway.controllers import example_main
 
-    scenario = sys.argv[1] if len(sys.argv) > 1 else "colorado_springs"
-    duration = float(sys.argv[2]) if len(sys.argv) > 2 else 1500.0
-    s = run_episode(scenario, MaxPressure(), seed=0, duration=duration, measure_start=duration / 3).metrics
-    print(f"{scenario}: mean waiting {s['mean_waiting']:.2f} s over {s['passages']} passages, "
-          f"{s['arrived']} arrived, {s['insertion_queue']} queued for insertion, "
-          f"{s['conflicts_controlled']} conflicts, {s['forced_commits']} forced commits")
+    example_main(MaxPressure())

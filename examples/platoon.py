@@ -11,7 +11,6 @@ controller protocol (:mod:`narl_highway.controllers`):
     narl simulate grid-2x2 --controller examples/platoon.py:Platoon --duration 300
     python examples/platoon.py [SCENARIO] [DURATION_S]
 """
-import sys
 
 import numpy as np
 
@@ -52,11 +51,6 @@ class Platoon:
 
 
 if __name__ == "__main__":
-    from narl_highway.controllers import run_episode
+    from narl_highway.controllers import example_main
 
-    scenario = sys.argv[1] if len(sys.argv) > 1 else "colorado_springs"
-    duration = float(sys.argv[2]) if len(sys.argv) > 2 else 1500.0
-    s = run_episode(scenario, Platoon(), seed=0, duration=duration, measure_start=duration / 3).metrics
-    print(f"{scenario}: mean waiting {s['mean_waiting']:.2f} s over {s['passages']} passages, "
-          f"{s['arrived']} arrived, {s['insertion_queue']} queued for insertion, "
-          f"{s['conflicts_controlled']} conflicts, {s['forced_commits']} forced commits")
+    example_main(Platoon())

@@ -51,7 +51,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Optional
+from typing import Any, Callable, Optional, Sequence
 
 import numpy as np
 
@@ -327,3 +327,17 @@ def _run_policy(res: Resolved, scenario, backend, seed, duration, measure_start,
     finally:
         env.close()
     return Episode(summary, wall, rv, res.mode)
+
+
+def example_main(controller, argv: Sequence[str] | None = None) -> dict:
+    """``python examples/FILE.py [SCENARIO] [DURATION_S]``: one run of ``controller``
+    (seed 0, measured over the last two thirds; default Colorado Springs, 1,500 s), its
+    fair-accounting summary printed on one line. Returns the metrics."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    scenario = argv[0] if argv else "colorado_springs"
+    duration = float(argv[1]) if len(argv) > 1 else 1500.0
+    s = run_episode(scenario, controller, seed=0, duration=duration, measure_start=duration / 3).metrics
+    print(f"{scenario}: mean waiting {s['mean_waiting']:.2f} s over {s['passages']} passages, "
+          f"{s['arrived']} arrived, {s['insertion_queue']} queued for insertion, "
+          f"{s['conflicts_controlled']} conflicts, {s['forced_commits']} forced commits")
+    return s
