@@ -24,6 +24,7 @@ import numpy as np
 from ..fileio import atomic_write_csv, atomic_write_text
 from ..plots import pyplot, save_png
 from ..results_folder import check_settings, checkpoint_digests, read_results_csv
+from ..results_folder import plugin_digests as _plugin_digests
 
 BASELINES = ("hv_signalized", "hv_unsignalized")
 RULES = ("fcfs", "always_go")
@@ -33,33 +34,6 @@ LABELS = {"hv_signalized": "HV-Signalized", "hv_unsignalized": "HV-Unsignalized"
 PAPER = {"hv_signalized": 10.60, "hv_unsignalized": 22.33, "local_rl": 3.52, "narl": 2.14}
 COLUMNS = ("mean_waiting", "queue_waiting", "passages", "arrived", "insertion_queue", "total_time_spent_h",
            "conflicts_controlled", "collisions", "forced_commits", "max_rv_hold", "rv_share_spread")
-
-
-class PolicyController:
-    """A trained checkpoint as a batched policy for the env (``act_batch``)."""
-
-    def __init__(self, checkpoint: str | Path, device: str = "auto"):
-        from .rainbow import RainbowAgent
-
-        self.path = Path(checkpoint)
-        self.agent = RainbowAgent.load(self.path, device=device)
-        self.metadata = dict(self.agent.metadata)
-
-    def check_env(self, env) -> None:
-        """A clear error when the checkpoint was trained for another observation layout."""
-        want = {"obs_dim": int(env.obs_dim), "obs_type": env.config["observation"]["type"], "scenario": env.scenario.name}
-        for key, value in want.items():
-            if key in self.metadata and self.metadata[key] != value:
-                raise ValueError(f"checkpoint {self.path} was trained with {key}={self.metadata[key]!r}, "
-                                 f"but this environment has {key}={value!r}")
-
-    def act_batch(self, obs, info) -> np.ndarray:
-        mask = info["action_mask"]
-        n = int(mask.sum())
-        actions = np.full(len(mask), -1, np.int64)
-        if n:
-            actions[:n] = self.agent.act(obs[:n], deterministic=True)
-        return actions
 
 
 @dataclass
@@ -143,25 +117,8 @@ def method_controller(args: EvalArgs, method: str):
 
 
 def plugin_digests(args: EvalArgs) -> dict[str, str]:
-    """method -> sha256 of each plug-in's file (its module's, for module:attr), with its spec:
-    a plug-in edited between two calls must not resume into the same table."""
-    import hashlib
-    import importlib
-
-    out = {}
-    for m, spec in args.plugins.items():
-        if m not in args.methods:
-            continue
-        where = spec.rsplit(":", 1)[0] if ":" in spec else spec
-        path = Path(where) if Path(where).is_file() else None
-        if path is None and ":" in spec:
-            try:
-                path = Path(importlib.import_module(where).__file__ or "")
-            except (ImportError, TypeError):
-                path = None
-        digest = hashlib.sha256(path.read_bytes()).hexdigest() if path is not None and path.is_file() else ""
-        out[m] = f"{spec} sha256:{digest}"
-    return out
+    """method -> spec and sha256 of each plug-in run (:func:`results_folder.plugin_digests`)."""
+    return _plugin_digests({m: spec for m, spec in args.plugins.items() if m in args.methods})
 
 
 def run_one(args: EvalArgs, method: str, seed: int) -> dict:
@@ -172,7 +129,7 @@ def run_one(args: EvalArgs, method: str, seed: int) -> dict:
     summary = run_episode(args.scenario, res, backend=args.backend, seed=seed, duration=args.duration,
                           measure_start=args.duration - args.measure_last,
                           rv_rate=args.rv_rate if res.answers_rvs else 0.0, demand_scale=args.demand_scale,
-                          device=args.device, policy_kind=POLICY_METHODS.get(method)).metrics
+                          device=args.device).metrics
     row = {"method": method, "seed": seed, "backend": args.backend}
     for key in COLUMNS:
         row[key] = float(summary[key])

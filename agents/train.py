@@ -119,7 +119,9 @@ def make_env(args: TrainArgs):
 def checkpoint_metadata(env, args: TrainArgs) -> dict:
     """What a checkpoint must match to be evaluated on an env: scenario and observation layout."""
     return {"scenario": env.scenario.name, "policy": args.policy, "obs_type": env.config["observation"]["type"],
-            "obs_dim": int(env.obs_dim), "controlled": list(env.inter.ids), "max_directions": int(env.inter.max_directions)}
+            "obs_dim": int(env.obs_dim), "controlled": list(env.inter.ids), "max_directions": int(env.inter.max_directions),
+            # what PolicyController needs to build the same rows from the engine
+            "observation": dict(env.config["observation"])}
 
 
 def train(args: TrainArgs, progress: bool = True) -> dict:

@@ -81,7 +81,7 @@ def _load(name: str):
         _fail(str(exc))
 
 
-CONTROLLER_HELP = ("signalized | unsignalized | always_go | fcfs | module:attr | path/to/file.py:Name | "
+CONTROLLER_HELP = ("hv_signalized | hv_unsignalized | always_go | fcfs | module:attr | path/to/file.py:Name | "
                    "checkpoint.pt (a plug-in answers the RVs: see narl_highway.controllers)")
 
 
@@ -249,7 +249,7 @@ def _metrics_table(rows: list[tuple[str, dict]], title: str) -> Table:
 @app.command()
 def simulate(
     scenario: str = typer.Argument("colorado_springs"),
-    controller: str = typer.Option("signalized", help=CONTROLLER_HELP),
+    controller: str = typer.Option("hv_signalized", help=CONTROLLER_HELP),
     duration: float = typer.Option(1500.0, help="s"),
     step_length: float = typer.Option(1.0, help="s"),
     rv_rate: Optional[float] = typer.Option(None, help="RV share (default 0 for HV baselines, 0.6 otherwise)"),
@@ -278,12 +278,6 @@ def simulate(
               "RVs would never get a command; leave --rv-rate out (HV baselines run with 0 RVs)")
     rv = rv_rate if rv_rate is not None else res.default_rv_rate
     engine_options = dict(step_length=step_length, control_zone_length=zone, check_invariants=check_invariants)
-    if res.policy is not None:
-        defaults = dict(step_length=1.0, control_zone_length=30.0, check_invariants=False)
-        changed = [k for k, v in engine_options.items() if v != defaults[k]]
-        if changed:
-            _fail(f"a checkpoint runs with its env's settings; leave out {', '.join('--' + k.replace('_', '-') for k in changed)}")
-        engine_options = {}
     try:
         n_steps = check_run_length(duration, step_length, len(sc.controlled))
         with tqdm(total=n_steps, desc=f"{sc.name} {res.name}", unit="step", file=sys.stderr) as bar:
@@ -377,15 +371,12 @@ def render(
         _fail(f"--size takes WIDTHxHEIGHT in px such as 720x720, got {size!r}")
     if not (64 <= w <= 4096 and 64 <= h <= 4096):
         _fail(f"--size must be between 64 and 4096 px each way, got {size!r}")
-    env_config = None
     try:
         check_output(out)  # before any work: an unwritable path must not cost a whole render
         name = sc_name(scenario)
         ctrl = _resolve(controller)
-        if ctrl.policy is not None:
-            env_config = {"observation": {"type": ctrl.policy.metadata.get("obs_type", "NARL")}}
         r = render_rollout(name, ctrl, out, duration=duration, fps=fps, speed=speed, start=start, zoom_intersection=zoom,
-                           zoom_radius=zoom_radius, seed=seed, size=(w, h), env_config=env_config)
+                           zoom_radius=zoom_radius, seed=seed, size=(w, h))
     except (ValueError, FileNotFoundError) as exc:
         _fail(str(exc))
     console.print(f"wrote {r['path']}: {r['frames']} frames at {r['fps']:g} fps = {r['video_s']:g} s of video for "

@@ -22,17 +22,16 @@ of the same length, Stop (0) or Go (1) (:mod:`narl_highway.semantics`). A reques
 unanswered keeps its current command (Stop until told Go); a command holds until the RV
 enters its junction. A controller never writes engine state.
 
-The rule-based controllers (:mod:`narl_highway.engine.controllers`) and every plug-in
-follow it. A trained checkpoint is a batched policy on the gymnasium env's observation
-rows (``act_batch(obs, info)``); it runs through the env (the env builds those rows, its
-decision interval and idle skipping), so its results stay those of training and
-``narl evaluate``: :func:`run_episode` takes either.
+Everything that answers RVs follows it: the rule-based controllers
+(:mod:`narl_highway.engine.controllers`), every plug-in, and a trained checkpoint
+(:class:`narl_highway.agents.policy.PolicyController` builds the awaiting RVs'
+observation rows from the engine's views, as the env does, and answers with the
+policy's greedy action; the same results as through the env, to the digit).
 
 **Specs** (:func:`resolve_controller`), as ``--controller`` takes them:
 
-- a built-in name: ``signalized`` and ``unsignalized`` (the HV baselines: pre-timed
-  signals, right-of-way rules; no RVs by default; ``hv_signalized``/``hv_unsignalized``
-  are the same), ``always_go``, ``fcfs``;
+- a built-in name: ``hv_signalized`` and ``hv_unsignalized`` (the HV baselines:
+  pre-timed signals, right-of-way rules; no RVs by default), ``always_go``, ``fcfs``;
 - ``module:attr``: ``attr`` imported from the importable module ``module``;
 - ``path/to/file.py:Name``: ``Name`` loaded from that file (importlib);
 - ``path/to/checkpoint.pt``: a trained policy.
@@ -51,17 +50,17 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Optional, Sequence
+from typing import Callable, Optional, Sequence
 
 import numpy as np
 
 from .semantics import GO, STOP
 
-#: controller name -> engine junction mode; every other controller answers RVs (``rv``)
-BASELINE_MODES = {"signalized": "signal", "unsignalized": "priority",
-                  "hv_signalized": "signal", "hv_unsignalized": "priority"}
+#: controller name -> engine junction mode; every other controller answers RVs (``rv``).
+#: The one place a controller name is mapped to a junction mode.
+BASELINE_MODES = {"hv_signalized": "signal", "hv_unsignalized": "priority"}
 RULE_NAMES = ("always_go", "fcfs")
-BUILTIN_NAMES = ("signalized", "unsignalized", *RULE_NAMES)
+BUILTIN_NAMES = (*BASELINE_MODES, *RULE_NAMES)
 DEFAULT_RV_RATE = 0.6
 
 
@@ -83,7 +82,6 @@ class Resolved:
     spec: str
     mode: str  # engine junction mode: signal | priority | rv
     controller: Optional[Callable] = None  # protocol callable (rv mode), None for an HV baseline
-    policy: Any = None  # a checkpoint's PolicyController (runs through the env)
     factory: Optional[Callable] = None  # makes a fresh controller for each run (classes)
     path: Optional[Path] = None  # the file a plug-in or checkpoint came from
 
@@ -92,12 +90,16 @@ class Resolved:
         return self.mode == "rv"
 
     @property
+    def is_checkpoint(self) -> bool:
+        return self.path is not None and self.path.suffix == ".pt"
+
+    @property
     def default_rv_rate(self) -> float:
         return DEFAULT_RV_RATE if self.answers_rvs else 0.0
 
     def fresh(self) -> Optional[Callable]:
-        """The protocol callable for one run, checked (None for baselines and checkpoints)."""
-        if self.policy is not None or not self.answers_rvs:
+        """The protocol callable for one run, checked (None for the HV baselines)."""
+        if not self.answers_rvs:
             return None
         ctrl = self.factory() if self.factory is not None else self.controller
         if not callable(ctrl):
@@ -172,11 +174,15 @@ def resolve_controller(spec: str, name: str | None = None, device: str = "auto")
         path = Path(spec)
         if not path.is_file():
             raise FileNotFoundError(f"checkpoint not found: {spec}")
-        from .agents.evaluate import PolicyController
+        from .agents.policy import PolicyController
 
-        return Resolved(name or path.stem, spec, "rv", policy=PolicyController(path, device=device), path=path)
+        return Resolved(name or path.stem, spec, "rv", controller=PolicyController(path, device=device), path=path)
     if ":" not in spec:
-        raise ControllerError(f"unknown controller {spec!r}; give a built-in name ({', '.join(BUILTIN_NAMES)}), "
+        import difflib
+
+        close = difflib.get_close_matches(spec, list(BUILTIN_NAMES), n=1, cutoff=0.6)
+        hint = f"did you mean {close[0]!r}? " if close else ""
+        raise ControllerError(f"unknown controller {spec!r}; {hint}give a built-in name ({', '.join(BUILTIN_NAMES)}), "
                               "module:attr, path/to/file.py:Name or a checkpoint.pt")
     where, attr = spec.rsplit(":", 1)
     if not where or not attr:
@@ -256,38 +262,39 @@ def _as_resolved(controller, device: str) -> Resolved:
     if isinstance(controller, str):
         return resolve_controller(controller, device=device)
     if controller is None:
-        return Resolved("signalized", "signalized", "signal")
-    if hasattr(controller, "act_batch"):
-        return Resolved(type(controller).__name__, "<policy>", "rv", policy=controller)
+        return Resolved("hv_signalized", "hv_signalized", "signal")
     if callable(controller):
         return Resolved(getattr(controller, "name", getattr(controller, "__name__", type(controller).__name__)),
                         "<callable>", "rv", controller=controller)
-    raise ControllerError(f"controller must be a spec, a callable or a policy with act_batch, got "
+    raise ControllerError(f"controller must be a spec or a callable controller(engine) -> (vehicles, actions), got "
                           f"{type(controller).__name__}")
 
 
 def run_episode(scenario, controller, backend: str = "light", seed: int = 0, *, duration: float = 1500.0,
                 measure_start: float = 0.0, rv_rate: float | None = None, demand_scale: float = 1.0,
-                progress: Callable | None = None, device: str = "auto", policy_kind: str | None = None,
+                progress: Callable | None = None, on_start: Callable | None = None, device: str = "auto",
                 **overrides) -> Episode:
-    """One run of ``controller`` (a spec, :class:`Resolved`, protocol callable or policy)
-    on ``scenario`` with ``backend``; ``seed`` draws the departures. ``rv_rate`` defaults
-    to 0.6 for controllers that answer RVs and 0 for the HV baselines. ``overrides`` are
+    """One run of ``controller`` (a spec, :class:`Resolved` or protocol callable) on
+    ``scenario`` with ``backend``; ``seed`` draws the departures. ``rv_rate`` defaults to
+    0.6 for controllers that answer RVs and 0 for the HV baselines. ``overrides`` are
     engine config fields (``step_length``, ``control_zone_length``, ``check_invariants``);
-    ``progress(engine)`` is called after every step. A checkpoint runs through the env
-    (``policy_kind`` narl | local; default from its metadata) and takes no overrides.
+    ``on_start(engine)`` is called once before the first step and ``progress(engine)``
+    after every step (both read the engine, never write it). The one run path of ``narl
+    simulate``, ``evaluate``, ``validate`` and (step by step) ``render``.
     """
     res = _as_resolved(controller, device)
     rv = res.default_rv_rate if rv_rate is None else float(rv_rate)
-    if res.policy is not None:
-        return _run_policy(res, scenario, backend, seed, duration, measure_start, rv, demand_scale, progress,
-                           policy_kind, overrides)
     from .simulation import make_engine
 
     ctrl = res.fresh()
     eng = make_engine(scenario, duration=duration, seed=seed, rv_rate=rv, demand_scale=demand_scale, backend=backend,
                       junction_mode=res.mode, measure_start=measure_start, **overrides)
     try:
+        check = getattr(res.controller, "check_engine", None)
+        if check is not None:  # e.g. a checkpoint trained on another scenario: an error before any step
+            check(eng, f"scenario {scenario if isinstance(scenario, str) else scenario.name!r}")
+        if on_start is not None:
+            on_start(eng)
         t0 = time.perf_counter()
         eng.run(ctrl, progress=progress)
         wall = time.perf_counter() - t0
@@ -295,37 +302,6 @@ def run_episode(scenario, controller, backend: str = "light", seed: int = 0, *, 
     finally:
         if hasattr(eng, "close"):
             eng.close()
-    return Episode(summary, wall, rv, res.mode)
-
-
-def _run_policy(res: Resolved, scenario, backend, seed, duration, measure_start, rv, demand_scale, progress,
-                policy_kind, overrides) -> Episode:
-    from .agents.train import TrainArgs, make_env
-
-    if overrides:
-        raise ControllerError(f"a checkpoint runs with the env's own settings; {', '.join(sorted(overrides))} "
-                              f"cannot be set for controller {res.name!r}")
-    policy = res.policy
-    meta = getattr(policy, "metadata", {})
-    kind = policy_kind or meta.get("policy") or {"NARL": "narl", "LocalRL": "local"}.get(meta.get("obs_type"), "narl")
-    name = scenario if isinstance(scenario, str) else scenario.name
-    env = make_env(TrainArgs(scenario=name, backend=backend, policy=kind, rv_rate=rv, duration=duration, seed=seed,
-                             env={"warmup": measure_start, "demand_scale": demand_scale}))
-    try:
-        if hasattr(policy, "check_env"):
-            policy.check_env(env)
-        t0 = time.perf_counter()
-        obs, info = env.reset(seed=seed)
-        done = False
-        while not done:
-            obs, _, terminated, truncated, info = env.step(policy.act_batch(obs, info))
-            done = terminated or truncated
-            if progress is not None:
-                progress(env.engine)
-        wall = time.perf_counter() - t0
-        summary = info["metrics"]
-    finally:
-        env.close()
     return Episode(summary, wall, rv, res.mode)
 
 

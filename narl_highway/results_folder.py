@@ -35,6 +35,26 @@ def checkpoint_digests(checkpoints: Mapping[str, str]) -> dict[str, str]:
     return {m: hashlib.sha256(Path(p).read_bytes()).hexdigest() for m, p in sorted(checkpoints.items())}
 
 
+def plugin_digests(plugins: Mapping[str, str]) -> dict[str, str]:
+    """name -> "SPEC sha256:..." of each plug-in's file (its module's, for module:attr; a
+    checkpoint's for x.pt): a plug-in edited between two calls must not resume into the
+    same table."""
+    import importlib
+
+    out = {}
+    for m, spec in sorted(plugins.items()):
+        where = spec.rsplit(":", 1)[0] if ":" in spec else spec
+        path = Path(where) if Path(where).is_file() else None
+        if path is None and ":" in spec:
+            try:
+                path = Path(importlib.import_module(where).__file__ or "")
+            except (ImportError, TypeError):
+                path = None
+        digest = hashlib.sha256(path.read_bytes()).hexdigest() if path is not None and path.is_file() else ""
+        out[m] = f"{spec} sha256:{digest}"
+    return out
+
+
 def check_settings(out: str | Path, settings: Mapping, results: str = "results.csv") -> None:
     """Refuse to resume ``out`` if its rows were made under other ``settings``; record ours.
 

@@ -39,8 +39,7 @@ def write_plugin(tmp_path, body: str, name: str = "plugin.py") -> Path:
 
 
 # -- resolver ----------------------------------------------------------------------------
-@pytest.mark.parametrize("name, mode, rate", [("signalized", "signal", 0.0), ("hv_signalized", "signal", 0.0),
-                                              ("unsignalized", "priority", 0.0), ("hv_unsignalized", "priority", 0.0),
+@pytest.mark.parametrize("name, mode, rate", [("hv_signalized", "signal", 0.0), ("hv_unsignalized", "priority", 0.0),
                                               ("fcfs", "rv", 0.6), ("always_go", "rv", 0.6)])
 def test_builtin_names_resolve_to_their_junction_mode(name, mode, rate):
     r = resolve_controller(name)
@@ -109,22 +108,57 @@ def test_a_wrong_return_is_an_error_naming_the_controller(tmp_path, ret, words):
     assert failed_cleanly(r, "controller 'bad'"), r.output
 
 
-def test_a_checkpoint_spec_is_a_policy():
-    ckpt = ROOT / "checkpoints" / "colorado_narl.pt"
-    if not ckpt.is_file():
-        pytest.skip("no checkpoint in this checkout")
-    pytest.importorskip("torch")
+@pytest.mark.parametrize("name, obs_type", [("colorado_narl", "NARL"), ("colorado_local_rl", "LocalRL")])
+def test_a_checkpoint_runs_by_the_engine_as_through_the_env_to_the_digit(name, obs_type):
+    """A checkpoint is a controller of the one protocol: run by the engine (what simulate,
+    render, evaluate and validate do) it gives the env loop's results (what training sees)."""
+    from narl_highway.agents.train import TrainArgs, make_env
+
+    ckpt = ROOT / "checkpoints" / f"{name}.pt"
     r = resolve_controller(str(ckpt), device="cpu")
-    assert r.policy is not None and r.mode == "rv" and r.fresh() is None and r.name == "colorado_narl"
+    assert r.is_checkpoint and r.mode == "rv" and r.name == name and r.fresh() is not None
+    policy = r.controller
+    assert policy.observation["type"] == obs_type
+    got = run_episode("colorado_springs", r, seed=4, duration=300.0, measure_start=100.0).metrics
+    env = make_env(TrainArgs(scenario="colorado_springs", policy="narl" if obs_type == "NARL" else "local",
+                             rv_rate=0.6, duration=300.0, seed=4, env={"warmup": 100.0}))
+    obs, info = env.reset(seed=4)
+    done = False
+    while not done:
+        obs, _, terminated, truncated, info = env.step(policy.act_batch(obs, info))
+        done = terminated or truncated
+    want = info["metrics"]
+    assert want["passages"] > 100 and got["rv_conflicts"] >= 0
+    for k in want:
+        np.testing.assert_array_equal(np.asarray(got[k]), np.asarray(want[k]), err_msg=k)
+
+
+def test_a_checkpoint_on_another_scenario_is_refused_before_any_run():
+    r = resolve_controller(str(ROOT / "checkpoints" / "colorado_narl.pt"), device="cpu")
+    with pytest.raises(ValueError, match="other controlled intersections"):
+        run_episode("grid-2x2", r, duration=60.0)
+    res = invoke("simulate", "grid-2x2", "--controller", str(ROOT / "checkpoints" / "colorado_narl.pt"),
+                 "--duration", "60")
+    assert failed_cleanly(res, "other controlled intersections"), res.output
+
+
+def test_old_junction_mode_and_controller_spellings_name_the_one_name():
+    from narl_highway.envs.base import NarlEnv
+    from narl_highway.envs.config import ConfigError
+
+    with pytest.raises(ConfigError, match="'signalized' is now spelled 'signal'"):
+        NarlEnv({"scenario": "grid-1x1", "junction_mode": "signalized", "duration": 60.0, "warmup": 0.0})
+    with pytest.raises(ControllerError, match="did you mean 'hv_unsignalized'"):
+        resolve_controller("unsignalized")
 
 
 # -- one run path ----------------------------------------------------------------------
-@pytest.mark.parametrize("name", ["signalized", "unsignalized", "fcfs", "always_go"])
+@pytest.mark.parametrize("name", ["hv_signalized", "hv_unsignalized", "fcfs", "always_go"])
 def test_run_episode_gives_the_engine_run_results_unchanged(name):
     from narl_highway.engine.controllers import make_controller
     from narl_highway.simulation import make_engine
 
-    mode = {"signalized": "signal", "unsignalized": "priority"}.get(name, "rv")
+    mode = {"hv_signalized": "signal", "hv_unsignalized": "priority"}.get(name, "rv")
     rv = 0.6 if mode == "rv" else 0.0
     eng = make_engine("grid-2x2", duration=300.0, seed=3, rv_rate=rv, junction_mode=mode, measure_start=100.0)
     eng.run(make_controller(name) if mode == "rv" else None)

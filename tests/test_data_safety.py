@@ -158,7 +158,7 @@ def test_a_kill_between_the_checkpoint_and_its_state_cannot_resume_mismatched(tm
 def test_a_run_in_the_two_file_format_still_resumes_and_shipped_policies_load(tmp_path):
     import torch
 
-    from narl_highway.agents.evaluate import PolicyController
+    from narl_highway.agents.policy import PolicyController
     from narl_highway.fileio import atomic_write_text
 
     run = tmp_path / "run"

@@ -211,7 +211,7 @@ def test_determinism_per_seed(cross):
 
 
 def test_baseline_modes_have_no_agents(cross):
-    for mode in ("signalized", "unsignalized"):
+    for mode in ("signal", "priority"):
         env = NarlEnv(short(cross, junction_mode=mode, duration=30.0, warmup=0.0, decision_interval=5.0))
         obs, info = env.reset(seed=0)
         steps = 0
@@ -251,7 +251,7 @@ def test_async_vector_env_with_spawn(cross):
 def test_envs_of_one_scenario_name_share_no_state():
     """Each env gets its own copy of a named scenario (loaded and compiled once per process):
     changing one env's network or metadata changes no other env's."""
-    config = {"scenario": "colorado_springs", "junction_mode": "signalized", "duration": 20.0, "warmup": 0.0}
+    config = {"scenario": "colorado_springs", "junction_mode": "signal", "duration": 20.0, "warmup": 0.0}
     a, b = NarlEnv(config), NarlEnv(config)
     assert a.scenario is not b.scenario and a.graph is not b.graph and a.routes is not b.routes
     speed, dirs = b.graph.lane_speed.copy(), b.inter.dir_edge.copy()

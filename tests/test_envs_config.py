@@ -78,7 +78,7 @@ def test_rv_mode_needs_controlled_intersections(tmp_path):
     sc = Scenario.from_net(net, nets.single_route_demand([["A0B0", "B0C0"]]))
     with pytest.raises(ConfigError, match="controlled intersections"):
         NarlEnv({"scenario": sc, "duration": 60.0, "warmup": 0.0, "junction_mode": "rv"})
-    NarlEnv({"scenario": sc, "duration": 60.0, "warmup": 0.0, "junction_mode": "signalized"})  # fine without RVs
+    NarlEnv({"scenario": sc, "duration": 60.0, "warmup": 0.0, "junction_mode": "signal"})  # fine without RVs
 
 
 def test_derived_defaults(cross):
@@ -88,7 +88,7 @@ def test_derived_defaults(cross):
     assert local.alpha == 0.0 and local.obs_dim * 2 == narl.obs_dim
     assert make(cross, reward={"alpha": 0.3, "p_target": 0.9}).alpha == 0.3
     assert make(cross, reward={"p_target": 0.9}).p_target == 0.9
-    e = make(cross, junction_mode="unsignalized", decision_interval=3.0)
+    e = make(cross, junction_mode="priority", decision_interval=3.0)
     assert e.junction_mode == "priority" and e.n_substeps == 3
     assert make(cross, max_rvs=7).observation_space.shape == (7, narl.obs_dim)
 

@@ -65,7 +65,7 @@ def test_render_returns_a_non_black_rgb_frame(cross, view):
 
 
 def test_render_signalized_and_without_render_mode(cross):
-    env = NarlEnv({"scenario": cross, "duration": 60.0, "warmup": 0.0, "junction_mode": "signalized", "rv_rate": 0.3,
+    env = NarlEnv({"scenario": cross, "duration": 60.0, "warmup": 0.0, "junction_mode": "signal", "rv_rate": 0.3,
                    "render": {"view": "intersection", "width": 256, "height": 256, "substep_frames": False}},
                   render_mode="rgb_array")
     env.reset(seed=0)
@@ -81,7 +81,7 @@ def test_render_signalized_and_without_render_mode(cross):
         NarlEnv({"scenario": cross, "duration": 60.0, "warmup": 0.0}, render_mode="human")
 
 
-@pytest.mark.parametrize("suffix, controller", [(".gif", "fcfs"), (".mp4", "signalized")])
+@pytest.mark.parametrize("suffix, controller", [(".gif", "fcfs"), (".mp4", "hv_signalized")])
 def test_render_rollout_writes_a_video(cross, tmp_path, suffix, controller):
     import imageio.v2 as iio
 

@@ -264,7 +264,7 @@ def test_a_demand_without_vehicles_is_refused_naming_the_file(grid_copy, text, w
     assert failed_cleanly(r, str(demand), word), r.output
 
 
-@pytest.mark.parametrize("controller", ["signalized", "unsignalized"])
+@pytest.mark.parametrize("controller", ["hv_signalized", "hv_unsignalized"])
 def test_rv_rate_for_an_hv_baseline_is_refused(controller):
     r = invoke("simulate", "grid-1x1", "--controller", controller, "--duration", "20", "--rv-rate", "0.5")
     assert failed_cleanly(r, "--rv-rate", "never get a command"), r.output

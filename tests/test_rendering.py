@@ -74,7 +74,7 @@ def test_frame_count_is_duration_times_fps_over_speed(cross, tmp_path, suffix, d
 
 def test_frames_between_steps_differ_and_start_skips_undrawn_time(cross, tmp_path):
     out = tmp_path / "v.mp4"
-    r = render_rollout(cross, "signalized", out, duration=2.0, start=20.0, fps=10.0, progress=False, size=(160, 160))
+    r = render_rollout(cross, "hv_signalized", out, duration=2.0, start=20.0, fps=10.0, progress=False, size=(160, 160))
     assert r["frames"] == 20 and r["sim_time"] == pytest.approx(22.0)
     frames = _video_frames(out)
     moved = [not np.array_equal(a, b) for a, b in zip(frames[:9], frames[1:10])]  # within the first 1 s step
@@ -93,7 +93,7 @@ def test_gif_refuses_an_fps_it_cannot_play_at_true_speed(cross, tmp_path):
 # -------------------------------------------------------------------------------- interpolation
 def _steps(scenario, steps, controller="fcfs"):
     """(engine, interpolator, [(before, after, tracks)]) of a plain engine run."""
-    mode = {"signalized": "signal", "unsignalized": "priority"}.get(controller, "rv")
+    mode = {"hv_signalized": "signal", "hv_unsignalized": "priority"}.get(controller, "rv")
     eng = make_engine(scenario, duration=float(steps), seed=0, rv_rate=0.6 if mode == "rv" else 0.0, junction_mode=mode,
                       measure_start=0.0)
     ctrl = make_controller(controller) if mode == "rv" else None
@@ -167,7 +167,7 @@ def test_no_vehicle_jumps_between_frames_through_turns_and_lane_entries(colorado
 
 def test_rendering_does_not_change_the_run(cross, tmp_path):
     """A rendered rollout (with interpolated frames) has exactly the metrics of the same run without rendering."""
-    for controller, mode, rv in (("fcfs", "rv", 0.6), ("signalized", "signal", 0.0)):
+    for controller, mode, rv in (("fcfs", "rv", 0.6), ("hv_signalized", "signal", 0.0)):
         r = render_rollout(cross, controller, tmp_path / "v.mp4", duration=40.0, speed=2.0, progress=False, size=(96, 96))
         eng = make_engine(cross, duration=40.0, seed=0, rv_rate=rv, junction_mode=mode, measure_start=0.0)
         eng.run(make_controller(controller) if mode == "rv" else None)

@@ -228,7 +228,7 @@ def test_simulate_runs_on_an_imported_folder(cross_net, tmp_path):
   <flow id="b" begin="0" end="300" vehsPerHour="300" from="B0B1" to="B1B2"/>""")
     out = tmp_path / "sc"
     _ok(cross_net, rou, "--out", out)
-    for ctrl in ("unsignalized", "fcfs"):
+    for ctrl in ("hv_unsignalized", "fcfs"):
         r = runner.invoke(app, ["simulate", str(out), "--controller", ctrl, "--duration", "200", "--warmup", "50"])
         assert r.exit_code == 0, r.output
         assert "mean waiting per passage" in r.output

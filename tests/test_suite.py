@@ -38,7 +38,7 @@ def test_shipped_suite_scenario_loads_by_name_and_validates(name):
     assert len(sc.lane_graph("unsignalized").tl_ids) == 0  # the unsignalized twin has no signal
 
 
-@pytest.mark.parametrize("controller", ["fcfs", "signalized"])
+@pytest.mark.parametrize("controller", ["fcfs", "hv_signalized"])
 @pytest.mark.parametrize("name", SHIPPED)
 def test_shipped_suite_scenario_runs_with_invariants_checked(name, controller):
     ep = run_episode(read_scenario_folder(suite.SUITE_DIR / name), controller, duration=120.0, seed=0,

@@ -7,7 +7,8 @@ import json
 import pytest
 
 from narl_highway.agents.config import RainbowConfig
-from narl_highway.agents.evaluate import EvalArgs, PolicyController, evaluate, read_rows, run_one
+from narl_highway.agents.evaluate import EvalArgs, evaluate, read_rows, run_one
+from narl_highway.agents.policy import PolicyController
 from narl_highway.agents.train import TrainArgs, make_env, train
 
 TINY = dict(hidden_sizes=(32, 32, 32), buffer_capacity=5000, learning_starts=64, batch_size=16,

@@ -32,7 +32,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Callable
 
-from narl_highway.results_folder import check_settings, checkpoint_digests
+from narl_highway.results_folder import check_settings, checkpoint_digests, plugin_digests
 
 from .agreement import (aggregate, agreement, controller_pairs, disjoint_set_pairs, kendall, pair_summary, pearson,
                         seed_set_reproducibility, spearman)
@@ -62,7 +62,8 @@ def run_validation(args: ValidateArgs, progress: bool = True, runner: Callable |
     out.mkdir(parents=True, exist_ok=True)
     csv_path = out / "results.csv"
     # scenario, duration, window, RV rate and checkpoint path are in each row's key
-    check_settings(out, {"checkpoints": checkpoint_digests(args.checkpoints)})
+    # plug-ins are keyed by name in the rows: their files' digests guard against an edit in between
+    check_settings(out, {"checkpoints": {**checkpoint_digests(args.checkpoints), **plugin_digests(args.plugins)}})
     rows = read_rows(csv_path)
     ok_before = {row_key(r) for r in rows if r["status"] == "ok"}
     finished_before = sum(args.key(*p) in ok_before for p in args.points())  # failed ones are retried

@@ -169,7 +169,7 @@ def run_point(scenario: str, controller: str, backend: str, seed: int, scale: fl
 
     t_total = time.perf_counter()
     res = resolve_controller(checkpoint or plugin or controller, name=controller, device=device)
-    if res.policy is not None:
+    if res.is_checkpoint:
         import torch
 
         torch.set_num_threads(1)
@@ -179,16 +179,6 @@ def run_point(scenario: str, controller: str, backend: str, seed: int, scale: fl
     out["wall_s"] = ep.wall_s
     out["wall_total_s"] = time.perf_counter() - t_total
     return out
-
-
-def _policy_env(scenario: str, policy, backend: str, seed: int, scale: float, duration: float, measure_start: float,
-                rv_rate: float):
-    from narl_highway.agents.train import TrainArgs, make_env
-
-    meta = policy.metadata
-    kind = meta.get("policy") or {"NARL": "narl", "LocalRL": "local"}.get(meta.get("obs_type"), "narl")
-    return make_env(TrainArgs(scenario=scenario, backend=backend, policy=kind, rv_rate=rv_rate, duration=duration,
-                              seed=seed, env={"warmup": measure_start, "demand_scale": scale}))
 
 
 # ================================================================================ preflight
@@ -208,16 +198,10 @@ def preflight(args: ValidateArgs) -> str:
     sc = load_scenario(args.scenario)
     sc.validate()
     if args.checkpoints:
-        from narl_highway.agents.evaluate import PolicyController
+        from narl_highway.agents.policy import PolicyController
 
-        for m, path in args.checkpoints.items():
-            policy = PolicyController(path, device=args.device)
-            env = _policy_env(args.scenario, policy, "light", int(args.seeds[0]), float(args.scales[0]),
-                              float(args.duration), args.measure_start, float(args.rv_rate))
-            try:
-                policy.check_env(env)
-            finally:
-                env.close()
+        for path in args.checkpoints.values():
+            PolicyController(path, device=args.device).check_scenario(sc)
     return version
 
 

@@ -83,7 +83,7 @@ from gymnasium import spaces
 
 from ..backends import create_engine
 from ..semantics import GO, STOP
-from .config import JUNCTION_MODES, ConfigError, engine_overrides, merge_config, validate_config
+from .config import ConfigError, engine_overrides, merge_config, validate_config
 from .observation import observation_factory
 from .rewards import NarlReward
 
@@ -168,7 +168,7 @@ class NarlEnv(gym.Env):
         return {
             "scenario": None,  # scenario name ('colorado_springs', 'grid-3x3'), folder path, or Scenario object
             "backend": "light",  # 'light' (the vectorized engine) | 'sumo' (libsumo; narl_highway.backends)
-            "junction_mode": "rv",  # 'signalized' | 'unsignalized' | 'rv' (RVs decide Stop/Go)
+            "junction_mode": "rv",  # 'signal' (pre-timed signals) | 'priority' (right-of-way rules) | 'rv' (RVs decide Stop/Go)
             "rv_rate": 0.6,  # share of RVs among departures, [0, 1]
             "demand_scale": 1.0,  # multiplies every route rate of the scenario's demand
             "duration": 1500.0,  # s simulated per episode (time limit -> truncated)
@@ -220,7 +220,7 @@ class NarlEnv(gym.Env):
         from ..engine.config import EngineConfig
 
         c = self.config
-        self.junction_mode = JUNCTION_MODES[c["junction_mode"]]
+        self.junction_mode = c["junction_mode"]
         self._rv_mode = self.junction_mode == "rv"
         try:
             self._engine_config = EngineConfig(step_length=float(c["step_length"]), junction_mode=self.junction_mode,

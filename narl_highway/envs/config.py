@@ -21,15 +21,15 @@ import math
 from pathlib import Path
 
 from ..backends import backend_names
+from ..semantics import JUNCTION_MODES
 from .observation import OBSERVATIONS
 
 #: keys whose value is a dict with free sub-keys (validated elsewhere)
 FREEFORM = frozenset({"engine"})
 
 OBSERVATION_TYPES = tuple(OBSERVATIONS)
-#: env junction modes -> engine junction modes (engine names accepted as aliases)
-JUNCTION_MODES = {"signalized": "signal", "unsignalized": "priority", "rv": "rv",
-                  "signal": "signal", "priority": "priority"}
+#: spellings of earlier versions, refused with the one name (semantics.JUNCTION_MODES)
+_OLD_MODE_NAMES = {"signalized": "signal", "unsignalized": "priority"}
 RENDER_VIEWS = ("network", "intersection")
 WARMUP_CONTROLLERS = (None, "always_go", "fcfs")
 LOCAL_WAITING = ("own", "net")
@@ -102,9 +102,10 @@ def validate_config(cfg: dict) -> None:
         raise ConfigError(f"config key 'scenario' must be a scenario name, a folder path or a Scenario, got {sc!r}")
     if cfg["backend"] not in backend_names():
         raise ConfigError(f"config key 'backend' must be one of {backend_names()}, got {cfg['backend']!r}")
-    if cfg["junction_mode"] not in JUNCTION_MODES:
-        raise ConfigError(f"config key 'junction_mode' must be one of ('signalized', 'unsignalized', 'rv'), "
-                          f"got {cfg['junction_mode']!r}")
+    mode = cfg["junction_mode"]
+    if mode not in JUNCTION_MODES:
+        hint = f" ({mode!r} is now spelled {_OLD_MODE_NAMES[mode]!r})" if mode in _OLD_MODE_NAMES else ""
+        raise ConfigError(f"config key 'junction_mode' must be one of {JUNCTION_MODES}{hint}, got {mode!r}")
     _num(cfg, "rv_rate", 0.0, 1.0)
     _num(cfg, "demand_scale", 0.0, low_open=True)
     _num(cfg, "duration", 0.0, low_open=True)

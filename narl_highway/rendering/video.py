@@ -19,21 +19,12 @@ The video is written to a temporary file beside ``out_path`` and renamed into pl
 complete; ``out_path`` is checked for writability before anything is simulated, so a
 failed render never leaves a half-written file nor loses the work of a long one.
 
-Controllers:
-
-- ``"signalized"``: pre-timed signals (HV-Signalized; ``rv_rate`` defaults to 0);
-- ``"unsignalized"``: right-of-way rules (HV-Unsignalized; ``rv_rate`` defaults to 0);
-- ``"always_go"``, ``"fcfs"``: the engine's rule-based RV controllers (``rv`` mode,
-  ``rv_rate`` defaults to 0.6), asked at every sub-step;
-- any other controller spec (``module:attr``, ``path/to/file.py:Name``, ``checkpoint.pt``)
-  or a :class:`narl_highway.controllers.Resolved` (:mod:`narl_highway.controllers`);
-- a callable ``controller(engine) -> (vehicles, actions)`` answering the engine's
-  decision requests (same contract as :mod:`narl_highway.engine.controllers`);
-- an object with ``act_batch(obs, info) -> actions`` (a batched policy on the env's
-  observation array: int [max_rvs], -1 on padding rows), e.g. a trained agent
-  (:class:`narl_highway.agents.evaluate.PolicyController`); if it has
-  ``check_env(env)``, that is called first (the check ``narl evaluate`` makes: the
-  checkpoint's scenario and observation layout must be this env's).
+Controllers: anything :func:`narl_highway.controllers.run_episode` takes (a built-in name
+``hv_signalized``, ``hv_unsignalized``, ``always_go``, ``fcfs``; ``module:attr``;
+``path/to/file.py:Name``; ``checkpoint.pt``; a :class:`~narl_highway.controllers.Resolved`;
+a callable ``controller(engine) -> (vehicles, actions)``). The rollout is that one run
+path, drawn step by step, so a video's run is the run ``narl simulate`` makes with the
+same seed (its metrics are returned).
 """
 from __future__ import annotations
 
@@ -48,22 +39,6 @@ import numpy as np
 from ..fileio import ordinary_mode
 
 DEFAULT_FPS = 10.0
-
-
-def _controller_setup(controller):
-    """(junction_mode, default rv_rate, engine-level controller or None, batched policy or None)."""
-    from ..controllers import ControllerError, Resolved, resolve_controller
-
-    if isinstance(controller, str):
-        controller = resolve_controller(controller)
-    if isinstance(controller, Resolved):
-        return controller.mode, controller.default_rv_rate, controller.fresh(), controller.policy
-    if hasattr(controller, "act_batch"):
-        return "rv", 0.6, None, controller
-    if callable(controller):
-        return "rv", 0.6, controller, None
-    raise ControllerError(f"controller must be a spec, a callable or a policy with act_batch, got "
-                          f"{type(controller).__name__}")
 
 
 def _positive(name: str, value) -> float:
@@ -113,17 +88,18 @@ def _check_gif_fps(fps: float) -> None:
 
 def render_rollout(scenario, controller="fcfs", out_path="rollout.mp4", duration: float = 60.0, fps: float | None = None,
                    zoom_intersection=None, progress: bool = True, *, seed: int = 0, rv_rate: float | None = None,
-                   step_length: float = 1.0, size: tuple[int, int] = (720, 720), env_config: dict | None = None,
-                   speed: float = 1.0, start: float = 0.0, zoom_radius: float | None = None) -> dict:
+                   step_length: float = 1.0, size: tuple[int, int] = (720, 720), speed: float = 1.0,
+                   start: float = 0.0, zoom_radius: float | None = None, control_zone_length: float = 30.0,
+                   overlay: bool = True, vehicle_graphics: str = "auto") -> dict:
     """Simulate ``start + duration`` s of ``scenario`` under ``controller``; write ``duration`` s of it as a video.
 
     ``scenario``: a name (``colorado_springs``, ``grid-3x3``), folder or Scenario object.
     ``zoom_intersection``: None for the whole network, else a controlled-intersection
-    index or junction id to zoom on (``zoom_radius`` m around it). ``env_config``: further
-    NarlEnv config overrides. See the module doc for ``fps``, ``speed`` and ``start``.
+    index or junction id to zoom on (``zoom_radius`` m around it, default 60).
+    ``vehicle_graphics``: 'highway_env', 'simple' (dots) or 'auto' (by zoom). See the
+    module doc for ``fps``, ``speed`` and ``start``.
     """
-    from ..envs.base import NO_ACTION, NarlEnv
-    from ..envs.config import merge_config
+    from ..controllers import resolve_controller, run_episode
     from .interpolation import Snapshot
     from .renderer import NetworkRenderer
 
@@ -132,6 +108,7 @@ def render_rollout(scenario, controller="fcfs", out_path="rollout.mp4", duration
     speed = _positive("speed", speed)
     fps = _positive("fps", fps if fps is not None else DEFAULT_FPS)
     dt = _positive("step_length", step_length)
+    radius = 60.0 if zoom_radius is None else _positive("zoom_radius", zoom_radius)
     if isinstance(start, bool) or not isinstance(start, (int, float)) or not math.isfinite(start) or start < 0:
         raise ValueError(f"start must be a finite number >= 0, got {start!r}")
     if out_path.suffix.lower() == ".gif":
@@ -139,35 +116,39 @@ def render_rollout(scenario, controller="fcfs", out_path="rollout.mp4", duration
     n_frames = int(round(duration * fps / speed))
     if n_frames < 1:
         raise ValueError(f"duration {duration:g} s at speed {speed:g} and {fps:g} fps makes no frame")
-    mode, default_rate, engine_ctrl, policy = _controller_setup(controller)
-    w, h = (int(size[0]), int(size[1]))
-    # whole steps covering every frame's time; each env step is one engine step (drawn in between)
+    if isinstance(controller, str):
+        controller = resolve_controller(controller)
+    # whole steps covering every frame's time (drawn in between by interpolation)
     total = math.ceil((float(start) + duration) / dt - 1e-9) * dt
-    base = {
-        "scenario": scenario, "junction_mode": mode, "rv_rate": default_rate if rv_rate is None else float(rv_rate),
-        "duration": total, "warmup": 0.0, "step_length": dt, "decision_interval": dt, "seed": int(seed),
-        "skip_idle": False,
-    }
-    config = merge_config(merge_config(NarlEnv.default_config(), base), env_config)
-    for key in ("step_length", "decision_interval", "skip_idle", "duration"):
-        if config[key] != base[key]:
-            raise ValueError(f"render_rollout sets env config {key!r} itself ({base[key]!r}; every engine step is "
-                             f"drawn), got {config[key]!r} in env_config")
-    env = NarlEnv(config)
-    bar = None
-    tmp = None
-    writer = None
-    frames = 0
+    w, h = (int(size[0]), int(size[1]))
+    note = "real time" if speed == 1 else f"{speed:g}x real time"
+    state = {"renderer": None, "before": None, "frames": 0, "step": 0}
+    bar = tmp = writer = None
+
+    def on_start(engine):
+        state["renderer"] = NetworkRenderer(engine.graph, engine.inter, width=w, height=h,
+                                            view="network" if zoom_intersection is None else "intersection",
+                                            intersection=zoom_intersection, zoom_radius=radius, overlay=overlay,
+                                            vehicle_graphics=vehicle_graphics, zone_length=float(control_zone_length))
+        state["before"] = Snapshot.of(engine)
+
+    def on_step(engine):
+        before, after = state["before"], Snapshot.of(engine)
+        tracks = state["renderer"].interpolator.step(before, after)
+        step = state["step"]
+        # the frames whose time falls in this step: [step, step + 1) steps from t = 0
+        while state["frames"] < n_frames:
+            u = (float(start) + state["frames"] * speed / fps) / dt
+            if u >= step + 1 - 1e-9:
+                break
+            writer.append_data(state["renderer"].draw(tracks.frame(min(max(u - step, 0.0), 1.0 - 1e-12)), note=note))
+            state["frames"] += 1
+        if bar is not None:
+            bar.update(after.time - before.time)
+        state["before"] = after
+        state["step"] = step + 1
+
     try:
-        if policy is not None and hasattr(policy, "check_env"):
-            policy.check_env(env)  # another scenario or observation layout: a clear error before any work
-        r = config["render"]
-        renderer = NetworkRenderer(env.graph, env.inter, width=w, height=h,
-                                   view="network" if zoom_intersection is None else "intersection",
-                                   intersection=zoom_intersection,
-                                   zoom_radius=r["zoom_radius"] if zoom_radius is None else _positive("zoom_radius", zoom_radius),
-                                   overlay=r["overlay"], vehicle_graphics=r["vehicle_graphics"],
-                                   zone_length=float(config["control_zone_length"]))
         fd, tmp_name = tempfile.mkstemp(prefix="." + out_path.stem + ".", suffix=".partial" + out_path.suffix,
                                         dir=out_path.parent)
         os.close(fd)
@@ -178,45 +159,13 @@ def render_rollout(scenario, controller="fcfs", out_path="rollout.mp4", duration
             from tqdm.auto import tqdm
 
             bar = tqdm(total=total, unit="sim s", desc=f"render {out_path.name}", leave=True)  # the undrawn start too
-        note = "real time" if speed == 1 else f"{speed:g}x real time"
         t0 = time.perf_counter()
-        obs, info = env.reset(seed=int(seed))
-        before = Snapshot.of(env.engine)
-        step = 0  # engine steps done
-        interp = renderer.interpolator
-        done = False
-        while not done:  # to the end of the run, so that its metrics cover all of it
-            actions = np.full(env.max_rvs, NO_ACTION, np.int64)
-            mask = info["action_mask"]
-            if policy is not None:
-                actions = np.asarray(policy.act_batch(obs, info), np.int64).reshape(-1)
-                actions = np.where(mask, actions, NO_ACTION)
-            elif engine_ctrl is not None and mask.any():
-                veh, act = engine_ctrl(env.engine)
-                slot = {int(v): j for j, v in enumerate(info["rv_ids"][mask].tolist())}
-                for v, a in zip(np.asarray(veh).tolist(), np.asarray(act).tolist()):
-                    j = slot.get(int(v))
-                    if j is not None:
-                        actions[j] = int(a)
-                # awaiting RVs the controller left unanswered keep Stop (conservative)
-                actions = np.where(mask & (actions == NO_ACTION), 0, actions)
-            obs, _, terminated, truncated, info = env.step(actions)
-            done = terminated or truncated
-            after = Snapshot.of(env.engine)
-            tracks = interp.step(before, after)
-            # the frames whose time falls in this step: [step, step + 1) steps from t = 0
-            while frames < n_frames:
-                u = (float(start) + frames * speed / fps) / dt
-                if u >= step + 1 - 1e-9:
-                    break
-                writer.append_data(renderer.draw(tracks.frame(min(max(u - step, 0.0), 1.0 - 1e-12)), note=note))
-                frames += 1
-            if bar is not None:
-                bar.update(after.time - before.time)
-            before = after
-            step += 1
+        ep = run_episode(scenario, controller, seed=int(seed), duration=total, measure_start=0.0, rv_rate=rv_rate,
+                         step_length=dt, control_zone_length=float(control_zone_length), on_start=on_start,
+                         progress=on_step)
+        frames = state["frames"]
         if frames != n_frames:
-            raise RuntimeError(f"the run ended at t = {before.time:g} s after frame {frames} of {n_frames}")
+            raise RuntimeError(f"the run ended at t = {state['before'].time:g} s after frame {frames} of {n_frames}")
         wall = time.perf_counter() - t0
         writer.close()
         writer = None
@@ -229,7 +178,6 @@ def render_rollout(scenario, controller="fcfs", out_path="rollout.mp4", duration
             tmp.unlink()
         if bar is not None:
             bar.close()
-        env.close()
     return {"frames": frames, "fps_achieved": frames / wall if wall > 0 else float("inf"), "fps": fps, "speed": speed,
-            "video_s": frames / fps, "path": str(out_path), "wall_s": wall, "sim_time": float(env.engine.time),
-            "metrics": env.engine.metrics.summary()}
+            "video_s": frames / fps, "path": str(out_path), "wall_s": wall, "sim_time": float(state["before"].time),
+            "metrics": ep.metrics, "junction_mode": ep.mode, "rv_rate": ep.rv_rate}
