@@ -1,9 +1,9 @@
-"""Train the shared Stop/Go policy with RLlib on the multi-agent adapter, then run it
+"""Train the shared Stop/Go policy with RLlib PPO on the multi-agent adapter, then run it
 greedily for one episode beside always-Go (same seed) and print the fair-accounting table.
 
     pip install -e ".[rllib]"
     python examples/rllib_train.py grid-1x1 --iterations 20
-    python examples/rllib_train.py grid-2x2 --algo DQN --env-runners 2
+    python examples/rllib_train.py grid-2x2 --env-runners 2
     python examples/rllib_train.py colorado_springs --address auto --env-runners 16   # on a Ray cluster
 
 Agents are per-RV decision episodes (narl_highway/envs/rllib.py); every agent uses one
@@ -19,17 +19,14 @@ import numpy as np
 from narl_highway.envs.rllib import POLICY_ID, NarlRLlibEnv, shared_policy
 
 
-def algo_config(algo: str, env_config: dict, env_runners: int, batch: int, hidden: list[int], seed: int):
-    from ray.rllib.algorithms.dqn import DQNConfig
+def algo_config(env_config: dict, env_runners: int, batch: int, hidden: list[int], seed: int):
+    # PPO: RLlib 2.61's DQN replay buffer (MultiAgentEpisodeReplayBuffer) fails concatenating
+    # episode chunks of agents that skip env steps (KeyError in _copy_hanging), as ours do
     from ray.rllib.algorithms.ppo import PPOConfig
 
-    if algo == "PPO":
-        cfg = PPOConfig().training(train_batch_size_per_learner=batch, minibatch_size=max(1, batch // 2), num_epochs=2)
-    else:
-        cfg = DQNConfig().training(train_batch_size_per_learner=max(1, batch // 2), num_steps_sampled_before_learning_starts=batch,
-                                   replay_buffer_config={"type": "MultiAgentEpisodeReplayBuffer", "capacity": 50_000})
-    cfg = (cfg.environment(NarlRLlibEnv, env_config=env_config)
-           .env_runners(num_env_runners=env_runners, rollout_fragment_length=batch if algo == "PPO" else 4)
+    cfg = (PPOConfig().training(train_batch_size_per_learner=batch, minibatch_size=max(1, batch // 2), num_epochs=2)
+           .environment(NarlRLlibEnv, env_config=env_config)
+           .env_runners(num_env_runners=env_runners, rollout_fragment_length=batch)
            .rl_module(model_config={"fcnet_hiddens": hidden})
            .debugging(seed=seed))  # one seed per env runner and copy (else all replay one episode)
     return shared_policy(cfg)
@@ -59,7 +56,6 @@ def greedy_episode(env: NarlRLlibEnv, module, seed: int) -> dict:
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("scenario", nargs="?", default="grid-1x1")
-    p.add_argument("--algo", choices=("PPO", "DQN"), default="PPO")
     p.add_argument("--iterations", type=int, default=10)
     p.add_argument("--duration", type=float, default=600.0, help="s per episode")
     p.add_argument("--warmup", type=float, default=100.0, help="s: start of the measurement window")
@@ -83,7 +79,7 @@ def main(argv=None) -> dict:
     else:
         ray.init(num_cpus=max(1, a.env_runners), include_dashboard=False, log_to_driver=False)
     try:
-        algo = algo_config(a.algo, env_config, a.env_runners, a.batch, hidden, a.seed).build_algo()
+        algo = algo_config(env_config, a.env_runners, a.batch, hidden, a.seed).build_algo()
         history = []
         for i in range(a.iterations):
             r = algo.train()
@@ -101,7 +97,7 @@ def main(argv=None) -> dict:
         algo.stop()
     finally:
         ray.shutdown()
-    Console().print(_metrics_table([(f"RLlib {a.algo}", trained), ("always Go", always_go)],
+    Console().print(_metrics_table([("RLlib PPO", trained), ("always Go", always_go)],
                                    f"{a.scenario}, {a.duration:.0f} s, seed {10_000 + a.seed}"))
     print(f"{a.scenario}: mean waiting {trained['mean_waiting']:.2f} s over {trained['passages']} passages "
           f"(always Go: {always_go['mean_waiting']:.2f} s over {always_go['passages']})")

@@ -8,7 +8,9 @@ from pathlib import Path
 
 import pytest
 
-EXAMPLES = sorted((Path(__file__).resolve().parents[1] / "examples").glob("*.py"))
+#: training examples, run by tests/test_rllib.py and tests/test_sb3.py (they take no controller)
+TRAINING = {"rllib_train.py", "sb3_ppo.py"}
+EXAMPLES = sorted(p for p in (Path(__file__).resolve().parents[1] / "examples").glob("*.py") if p.name not in TRAINING)
 
 
 def test_there_are_examples():

@@ -45,12 +45,31 @@ def test_a_missing_extra_is_an_error_that_names_it():
             from narl_highway.envs import NarlParallelEnv  # noqa: F401
         except MissingExtraError as exc:
             print("parallel:", exc)
+        try:
+            from narl_highway.envs.rllib import NarlRLlibEnv  # noqa: F401
+        except MissingExtraError as exc:
+            print("rllib:", exc)
         for args in (["render", "--duration", "2"], ["train", "--iterations", "1"], ["validate", "--quick"]):
             res = CliRunner().invoke(app, args)
             print(args[0], res.exit_code, " ".join(res.output.split()))
     """)
     lines = dict(line.split(" ", 1) for line in out.strip().splitlines())
     assert lines["parallel:"] == 'NarlParallelEnv needs pettingzoo, which is not installed: pip install "narl_highway[pettingzoo]"'
+    assert lines["rllib:"] == 'NarlRLlibEnv needs ray, which is not installed: pip install "narl_highway[rllib]"'
     assert lines["render"].startswith("2 error: narl render needs") and 'narl_highway[render]' in lines["render"]
     assert lines["train"] == '2 error: narl train needs tensorboard, which is not installed: pip install "narl_highway[train]"'
     assert lines["validate"].startswith("2 error: SUMO is needed for validate") and "narl_highway[sumo]" in lines["validate"]
+
+
+def test_rllib_without_its_own_dependencies_names_the_rllib_extra():
+    """Ray core installed (the 'ray' extra) but not ray[rllib]: dm-tree is what is missing."""
+    proc = subprocess.run([sys.executable, "-c", textwrap.dedent("""
+        import sys
+        sys.modules["tree"] = None
+        from narl_highway.extras import MissingExtraError
+        try:
+            from narl_highway.envs.rllib import NarlRLlibEnv  # noqa: F401
+        except MissingExtraError as exc:
+            print(exc)
+    """)], capture_output=True, text=True, timeout=600)
+    assert proc.stdout.strip() == 'NarlRLlibEnv needs tree, which is not installed: pip install "narl_highway[rllib]"', proc.stderr[-2000:]
