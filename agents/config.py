@@ -75,6 +75,14 @@ class RainbowConfig:
     """Env steps between gradient updates (one batched env step yields many
     transitions, so 1 is a reasonable replay ratio)."""
 
+    replay_ratio: float | None = 8.0
+    """Gradient samples learned per stored transition: ``stored * replay_ratio /
+    batch_size`` updates are due after each decision step, whatever the number of
+    transitions a step yields. The default is today's ratio on Colorado (one update of
+    256 per decision step at about 32 transitions per step, measured). None: the trainer
+    before it, one update every ``train_frequency`` decision steps (a ratio of
+    batch_size / transitions per step, so 8 on Colorado but 85 on grid-2x2)."""
+
     learning_starts: int = 5000
     """Transitions stored in the replay buffer before the first gradient update."""
 
@@ -166,6 +174,9 @@ class RainbowConfig:
                      "buffer_capacity", "iterations", "env_steps_per_iteration"):
             if not is_int(getattr(self, name)) or getattr(self, name) < 1:
                 raise bad(name, "must be an int >= 1")
+        rr = self.replay_ratio
+        if rr is not None and not (is_num(rr) and math.isfinite(rr) and rr > 0):
+            raise bad("replay_ratio", "must be a finite number > 0, or None (one update per train_frequency steps)")
         if not is_int(self.learning_starts) or self.learning_starts < 0:
             raise bad("learning_starts", "must be an int >= 0")
         if self.batch_size > self.buffer_capacity:

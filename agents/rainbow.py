@@ -169,6 +169,15 @@ class RainbowAgent:
         target_synced, and per-sample priorities = KL(target || prediction), numpy
         float64 [B] (Rainbow's choice; the loss itself is the IS-weighted cross-entropy,
         which has the same gradient)."""
+        metrics, kl = self._learn(batch)
+        return self._floats(metrics), kl.cpu().numpy().astype(np.float64)
+
+    @staticmethod
+    def _floats(metrics: Mapping[str, Any]) -> dict[str, float]:
+        return {k: float(v.item() if isinstance(v, torch.Tensor) else v) for k, v in metrics.items()}
+
+    def _learn(self, batch: Mapping[str, Any]) -> tuple[dict[str, Any], torch.Tensor]:
+        """``learn`` with the metrics and priorities left as tensors (no device sync)."""
         obs = self._tensor(batch["obs"], torch.float32).reshape(-1, self.obs_dim)
         bsz = obs.shape[0]
         next_obs = self._tensor(batch["next_obs"], torch.float32).reshape(bsz, self.obs_dim)
@@ -210,22 +219,26 @@ class RainbowAgent:
         with torch.no_grad():
             kl = (torch.xlogy(target, target).sum(-1) + cross_entropy.detach()).clamp_min(0.0)
             mean_q = (log_p.detach().exp() * self.support).sum(-1).mean()
-        metrics = {
-            "loss": float(loss.item()),
-            "mean_q": float(mean_q.item()),
-            "grad_norm": float(grad_norm.item()),
-            "num_updates": float(self.num_updates),
-            "target_synced": float(synced),
-        }
-        return metrics, kl.cpu().numpy().astype(np.float64)
+        metrics = {"loss": loss.detach(), "mean_q": mean_q, "grad_norm": grad_norm.detach(),
+                   "num_updates": float(self.num_updates), "target_synced": float(synced)}
+        return metrics, kl
 
     def train_step(self, buffer, beta: float) -> dict[str, float]:
         """Sample ``cfg.batch_size`` from a PrioritizedReplayBuffer, learn, write back
         the new priorities; returns the metrics."""
-        batch = buffer.sample(self.cfg.batch_size, beta)
-        metrics, priorities = self.learn(batch)
-        buffer.update_priorities(batch["indices"], priorities)
-        return metrics
+        return self.train_steps(buffer, beta, 1)
+
+    def train_steps(self, buffer, beta: float, k: int) -> dict[str, float]:
+        """``k`` updates (sample, learn, write back the priorities); the last one's metrics.
+        A buffer on the device (``DeviceReplayBuffer``) keeps batches and priorities there,
+        so the only device sync is the metrics of the last update."""
+        on_device = getattr(buffer, "on_device", False)
+        metrics: dict[str, Any] = {}
+        for _ in range(int(k)):
+            batch = buffer.sample(self.cfg.batch_size, beta)
+            metrics, kl = self._learn(batch)
+            buffer.update_priorities(batch["indices"], kl if on_device else kl.cpu().numpy().astype(np.float64))
+        return self._floats(metrics)
 
     # ----------------------------------------------------------------------------------
     def save(self, path: str | os.PathLike, metadata: Mapping[str, Any] | None = None, policy_only: bool = False,

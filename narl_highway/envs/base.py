@@ -110,6 +110,7 @@ class Transitions(NamedTuple):
     decision_time: np.ndarray  # float64 s, simulated time of the decision
     elapsed: np.ndarray  # float64 s from the decision to the closing step
     decision_step: np.ndarray  # int64 env step index of the decision
+    env_index: np.ndarray  # int64 copy index in a vector env (0 in a single env)
 
     @property
     def n(self) -> int:
@@ -127,7 +128,8 @@ class Transitions(NamedTuple):
         z = lambda dt: np.zeros(0, dt)  # noqa: E731
         o = np.zeros((0, obs_dim), np.float32)
         return cls(z(np.int64), z(np.int32), z(np.int32), o, z(np.int8), z(np.float32), z(np.float32), z(np.float32),
-                   z(np.float32), o.copy(), z(bool), z(bool), z(bool), z(bool), z(np.float64), z(np.float64), z(np.int64))
+                   z(np.float32), o.copy(), z(bool), z(bool), z(bool), z(bool), z(np.float64), z(np.float64), z(np.int64),
+                   z(np.int64))
 
 
 def resolve_scenario(value, variant: str | None = None):
@@ -519,6 +521,7 @@ class NarlEnv(gym.Env):
             next_obs=next_obs, terminated=term_c.copy(), truncated=trunc_c.copy(), conflict=conflict,
             forced=term_c & self._ent_forced[c], decision_time=self._open_time[c].copy(),
             elapsed=self.engine.time - self._open_time[c], decision_step=self._open_step[c].copy(),
+            env_index=np.zeros(len(c), np.int64),
         )
         self._open[c] = False
         self._entered[c] = False
