@@ -63,6 +63,11 @@ class TrainArgs:
     """continue from ``run_dir``'s last checkpoint"""
     overwrite: bool = False
     """replace the run already in ``run_dir`` (its checkpoint, state, policy and TensorBoard logs)"""
+    num_envs: int = 1
+    """copies of the scenario stepped in lockstep (seeds seed + i); one forward pass serves all their RVs"""
+    actor_learner: bool = False
+    """True: a learner process runs the updates while this process steps the envs (two cores,
+    not bit-reproducible); False: one process, same seed same result"""
     env: dict[str, Any] = field(default_factory=dict)
     """further env config overrides (nested dicts merge with the env defaults)"""
     rainbow: RainbowConfig = field(default_factory=RainbowConfig)
@@ -79,6 +84,8 @@ class TrainArgs:
             raise ValueError("--resume and --overwrite both given: continue the run in run_dir or replace it, not both")
         if int(self.iterations) < 1:
             raise ValueError(f"iterations must be >= 1, got {self.iterations!r}")
+        if isinstance(self.num_envs, bool) or not isinstance(self.num_envs, int) or self.num_envs < 1:
+            raise ValueError(f"num_envs must be an integer >= 1, got {self.num_envs!r}")
         if int(self.checkpoint_every) < 1:
             raise ValueError(f"checkpoint_every must be >= 1, got {self.checkpoint_every!r}")
         self.rainbow.validate()
@@ -116,6 +123,16 @@ def make_env(args: TrainArgs):
     return gym.make(env_id, config=config).unwrapped
 
 
+def make_vector_env(args: TrainArgs):
+    """The vector env the trainer steps (the one place that picks the implementation):
+    ``num_envs`` copies in lockstep, ragged rows ordered by (env_index, rv_id)."""
+    from ..envs.vector_sync import SyncNarlVectorEnv
+
+    env_id, config = env_id_and_config(args.scenario, args.policy, args.rv_rate, args.backend, args.duration,
+                                       args.seed, args.env)
+    return SyncNarlVectorEnv(env_id, num_envs=int(args.num_envs), config=config)
+
+
 def checkpoint_metadata(env, args: TrainArgs) -> dict:
     """What a checkpoint must match to be evaluated on an env: scenario and observation layout."""
     return {"scenario": env.scenario.name, "policy": args.policy, "obs_type": env.config["observation"]["type"],
@@ -131,9 +148,10 @@ def train(args: TrainArgs, progress: bool = True) -> dict:
     require("tensorboard", "training (its TensorBoard scalars)")
     from torch.utils.tensorboard import SummaryWriter
 
-    from .nstep import NStepAccumulator
+    from .learner import AsyncLearner, SyncLearner, UpdateSchedule
+    from .nstep_vector import VectorNStep
     from .rainbow import RainbowAgent, resolve_device
-    from .replay import PrioritizedReplayBuffer, linear_beta
+    from .replay import linear_beta
 
     args.validate()
     cfg = args.rainbow.replace(device=args.device, seed=args.seed)
@@ -144,9 +162,10 @@ def train(args: TrainArgs, progress: bool = True) -> dict:
     ckpt_path, state_path = run_dir / "checkpoint.pt", run_dir / "state.json"
     _check_run_dir(args)  # before any work: nothing in run_dir is touched if it fails
 
-    env = make_env(args)
+    venv = make_vector_env(args)
+    env = venv.envs[0]  # copy 0: the layout and metadata every copy shares
     meta = checkpoint_metadata(env, args)
-    start_iter, global_step, episodes = 0, 0, 0
+    start_iter, global_step, episodes, transitions = 0, 0, 0, 0
     if args.resume:
         agent = RainbowAgent.load(ckpt_path, device=args.device)
         state = agent.train_state
@@ -158,81 +177,105 @@ def train(args: TrainArgs, progress: bool = True) -> dict:
         _check_resume_args(state.get("args", {}), _jsonable(args), run_dir)
         _check_fits(agent, ckpt_path, env.obs_dim, meta)
         start_iter, global_step, episodes = state["iteration"], state["global_step"], state["episodes"]
+        transitions = state.get("transitions", 0)
     else:
         agent = RainbowAgent(env.obs_dim, 2, cfg, seed=args.seed)
         if args.overwrite:
             _remove_run(run_dir)  # only now: every check above passed, the new run starts
-    buffer = PrioritizedReplayBuffer(cfg.buffer_capacity, env.obs_dim, alpha=cfg.per_alpha, eps=cfg.per_eps,
-                                     seed=args.seed + 1)
-    nstep = NStepAccumulator(cfg.n_step, cfg.gamma, env.obs_dim)
+    if args.actor_learner:
+        learner = AsyncLearner(agent, agent.cfg, env.obs_dim, args.seed, resume_path=ckpt_path if args.resume else None)
+    else:
+        learner = SyncLearner(agent, agent.cfg, env.obs_dim, args.seed + 1)
+    schedule = UpdateSchedule(agent.cfg)
+    nstep = VectorNStep(cfg.n_step, cfg.gamma, env.obs_dim, venv.num_envs)
     # on resume, hide what the interrupted run logged after its checkpoint (the discarded
     # timeline): TensorBoard drops every earlier event at a step >= purge_step; the
     # checkpoint's own step was logged before it was written, so it is kept
     writer = SummaryWriter(str(run_dir / "tb"), purge_step=global_step + 1 if args.resume else None)
     total_steps = args.iterations * cfg.env_steps_per_iteration
 
-    def store(batch) -> None:
-        if len(batch):
-            buffer.add_batch(**batch.replay_kwargs())
+    def add(tr, terminated) -> int:
+        return learner.add(nstep.add(tr.env_index, tr.rv_id, tr.obs, tr.action, tr.reward, tr.next_obs, terminated))
 
-    obs, info = env.reset(seed=args.seed + episodes)
-    t0, steps0, updates0 = time.perf_counter(), global_step, agent.num_updates
-    last = {}
-    bar = tqdm(range(start_iter, args.iterations), desc=f"train {args.policy} on {meta['scenario']}",
+    obs, info = venv.reset(seed=args.seed + episodes)  # copy i: seed + episodes + i
+    t0, steps0, updates0, trans0 = time.perf_counter(), global_step, learner.num_updates, transitions
+    carry = 0
+    bar = tqdm(range(start_iter, args.iterations), desc=f"train {args.policy} on {meta['scenario']} x{venv.num_envs}",
                disable=not progress, initial=start_iter, total=args.iterations)
-    for iteration in bar:
-        for _ in range(cfg.env_steps_per_iteration):
-            # one forward pass for every RV awaiting a decision (they are the first n rows)
-            n = int(info["action_mask"].sum())
-            actions = np.full(env.max_rvs, -1, np.int64)
-            if n:
-                actions[:n] = agent.act(obs[:n])
-            obs, _, terminated, truncated, info = env.step(actions)
-            global_step += 1
-            tr = info["transitions"]
-            if tr.n:
-                keep = ~tr.truncated
-                store(nstep.add(tr.rv_id[keep].tolist(), tr.obs[keep], tr.action[keep], tr.reward[keep],
-                                tr.next_obs[keep], tr.terminated[keep]))
-                if (~keep).any():  # time limit: bootstrap the open windows, do not treat as terminal
-                    store(nstep.add(tr.rv_id[~keep].tolist(), tr.obs[~keep], tr.action[~keep], tr.reward[~keep],
-                                    tr.next_obs[~keep], np.zeros(int((~keep).sum()), bool)))
-            if len(buffer) >= cfg.learning_starts and global_step % cfg.train_frequency == 0:
+    try:
+        for iteration in bar:
+            for _ in range(cfg.env_steps_per_iteration):
+                # one forward pass for every RV awaiting a decision in every copy
+                actions = learner.policy.act(obs) if len(obs) else np.zeros(0, np.int64)
+                obs, _, _, truncated, info = venv.step(actions)
+                global_step += 1
+                tr = info["transitions"]
+                stored = 0
+                if tr.n:
+                    keep = ~tr.truncated
+                    stored += add(tr.select(keep), tr.terminated[keep])
+                    if (~keep).any():  # time limit: bootstrap the open windows, do not treat as terminal
+                        stored += add(tr.select(~keep), np.zeros(int((~keep).sum()), bool))
+                transitions += stored
                 beta = linear_beta(min(1.0, global_step / total_steps), cfg.per_beta0, cfg.per_beta_final)
-                last = agent.train_step(buffer, beta)
-            if terminated or truncated:
-                store(nstep.drop_all())
-                nstep.clear()
-                m = info.get("metrics", {})
-                episodes += 1
-                for key in ("mean_waiting", "queue_waiting", "conflicts_controlled", "passages", "arrived",
-                            "total_time_spent_h", "forced_commits", "max_rv_hold"):
-                    if key in m:
-                        writer.add_scalar(f"charts/episode_{key}", float(m[key]), global_step)
-                obs, info = env.reset(seed=args.seed + episodes)
-        dt = max(time.perf_counter() - t0, 1e-9)
-        sps, ups = (global_step - steps0) / dt, (agent.num_updates - updates0) / dt
-        writer.add_scalar("charts/env_steps_per_s", sps, global_step)
-        writer.add_scalar("charts/updates_per_s", ups, global_step)
-        writer.add_scalar("charts/buffer_size", len(buffer), global_step)
-        if last:
-            writer.add_scalar("losses/loss", last["loss"], global_step)
-            writer.add_scalar("losses/mean_q", last["mean_q"], global_step)
-        bar.set_postfix(steps=global_step, sps=f"{sps:.0f}", ups=f"{ups:.1f}", loss=f"{last.get('loss', float('nan')):.3f}")
-        if (iteration + 1) % args.checkpoint_every == 0 or iteration + 1 == args.iterations:
-            state = {"iteration": iteration + 1, "global_step": global_step, "episodes": episodes,
-                     "args": _jsonable(args)}
-            writer.flush()  # the scalars up to the checkpoint are on disk with it (later ones a resume purges)
-            agent.save(ckpt_path, metadata=meta, train_state=state)  # weights and loop state: one file
-            atomic_write_text(state_path, json.dumps(state, indent=1))  # the same, for reading
-    writer.close()
-    # the shippable policy: online network only, float16 (a few MB; cannot resume training)
-    agent.save(run_dir / "policy.pt", metadata=meta, policy_only=True, half=True)
+                learner.update(schedule.due(global_step, stored + carry, len(learner)), beta)
+                carry = 0
+                if truncated.any():  # every copy ended; the vector env has reset them (same step)
+                    carry = learner.add(nstep.drop_all())  # their updates fall due at the next step
+                    transitions += carry
+                    nstep.clear()
+                    episodes += venv.num_envs
+                    _log_episodes(writer, info.get("metrics", []), global_step, transitions)
+            _log_iteration(writer, learner, global_step, transitions, time.perf_counter() - t0, global_step - steps0,
+                           learner.num_updates - updates0, bar)
+            if (iteration + 1) % args.checkpoint_every == 0 or iteration + 1 == args.iterations:
+                state = {"iteration": iteration + 1, "global_step": global_step, "episodes": episodes,
+                         "transitions": transitions, "args": _jsonable(args)}
+                writer.flush()  # the scalars up to the checkpoint are on disk with it (later ones a resume purges)
+                learner.save(ckpt_path, metadata=meta, train_state=state)  # weights and loop state: one file
+                atomic_write_text(state_path, json.dumps(state, indent=1))  # the same, for reading
+        # the shippable policy: online network only, float16 (a few MB; cannot resume training)
+        learner.save(run_dir / "policy.pt", metadata=meta, policy_only=True, half=True)
+    finally:
+        writer.close()
+        updates = learner.num_updates
+        learner.close()
+        venv.close()
     wall = time.perf_counter() - t0
-    return {"checkpoint": str(ckpt_path), "policy": str(run_dir / "policy.pt"), "global_step": global_step, "updates": agent.num_updates,
-            "episodes": episodes, "wall_s": wall, "env_steps_per_s": (global_step - steps0) / max(wall, 1e-9),
-            "updates_per_s": (agent.num_updates - updates0) / max(wall, 1e-9), "device": str(device),
-            "start_iteration": start_iter}
+    return {"checkpoint": str(ckpt_path), "policy": str(run_dir / "policy.pt"), "global_step": global_step,
+            "updates": updates, "episodes": episodes, "transitions": transitions, "wall_s": wall,
+            "env_steps_per_s": (global_step - steps0) / max(wall, 1e-9),
+            "transitions_per_s": (transitions - trans0) / max(wall, 1e-9),
+            "updates_per_s": (updates - updates0) / max(wall, 1e-9), "device": str(device),
+            "start_iteration": start_iter, "num_envs": venv.num_envs}
+
+
+_EPISODE_KEYS = ("mean_waiting", "queue_waiting", "conflicts_controlled", "passages", "arrived", "total_time_spent_h",
+                 "forced_commits", "max_rv_hold")
+
+
+def _log_episodes(writer, metrics: list, global_step: int, transitions: int) -> None:
+    """The copies' episode summaries, averaged over the copies (one point per vector episode),
+    against decision steps and against stored transitions (to compare runs of another B)."""
+    for key in _EPISODE_KEYS:
+        values = [float(m[key]) for m in metrics if key in m]
+        if values:
+            writer.add_scalar(f"charts/episode_{key}", float(np.mean(values)), global_step)
+            writer.add_scalar(f"by_transitions/episode_{key}", float(np.mean(values)), transitions)
+
+
+def _log_iteration(writer, learner, global_step, transitions, dt, steps, updates, bar) -> None:
+    dt = max(dt, 1e-9)
+    sps, ups = steps / dt, updates / dt
+    writer.add_scalar("charts/env_steps_per_s", sps, global_step)
+    writer.add_scalar("charts/updates_per_s", ups, global_step)
+    writer.add_scalar("charts/buffer_size", len(learner), global_step)
+    writer.add_scalar("charts/transitions", transitions, global_step)
+    last = learner.last
+    if last:
+        writer.add_scalar("losses/loss", last["loss"], global_step)
+        writer.add_scalar("losses/mean_q", last["mean_q"], global_step)
+    bar.set_postfix(steps=global_step, sps=f"{sps:.0f}", ups=f"{ups:.1f}", loss=f"{last.get('loss', float('nan')):.3f}")
 
 
 _RUN_FILES = ("checkpoint.pt", "state.json", "policy.pt", "tb")  # what a run writes in its run dir
@@ -297,12 +340,13 @@ def _check_fits(agent, path: Path, obs_dim: int, meta: dict) -> None:
                                           f"but expected {want!r}")
 
 
-_RESUME_KEYS = ("scenario", "backend", "policy", "rv_rate", "seed", "duration", "env", "rainbow")
+_RESUME_KEYS = ("scenario", "backend", "policy", "rv_rate", "seed", "duration", "num_envs", "env", "rainbow")
 _RESUME_FREE = ("rainbow.device", "rainbow.seed", "rainbow.iterations")  # may change on resume (seed: see "seed")
 # the command-line option of a setting, where its name is not the setting's
 _OPTION = {"rainbow.hidden_sizes": "--hidden", "rainbow.env_steps_per_iteration": "--steps-per-iteration",
            "rainbow.target_update_period": "--target-update", "env.reward.alpha": "--neighbor-weight",
-           "env.reward.local_waiting": "--local-waiting", "env.warmup": "--warmup", "env.demand_scale": "--demand-scale"}
+           "env.reward.local_waiting": "--local-waiting", "env.warmup": "--warmup", "env.demand_scale": "--demand-scale",
+           "rainbow.replay_ratio": "--replay-ratio", "num_envs": "--num-envs"}
 _SAME_NAME = ("scenario", "backend", "policy", "rv_rate", "seed", "duration", "rainbow.learning_starts",
               "rainbow.buffer_capacity", "rainbow.batch_size", "rainbow.train_frequency", "rainbow.gamma")
 
