@@ -130,4 +130,36 @@ def short_training(device: str, scenario: str = "grid-2x2", steps: int = 200, ba
                     hidden=hidden, batch_size=batch_size, device=device)
 
 
-__all__ = ["LoopCase", "default_cases", "learner_rows", "learner_speed", "loop_rows", "run_loop", "short_training"]
+def print_tables(console, device: str = "cpu", steps: int = 100) -> None:
+    """The tables of ``narl bench --training`` (``console``: a rich Console)."""
+    from rich.table import Table
+
+    from .rainbow import resolve_device
+
+    resolve_device(device)  # a clear error for cuda without a GPU, before any work
+    if steps < 10:
+        raise ValueError(f"--steps must be >= 10, got {steps}")
+    t = Table(title=f"training loop, {steps} decision steps per run, 3x512 C51, batch 256, replay ratio 8 (today: 1 "
+                    f"update per step); ratios against B = 1 (learning off) or today's trainer (learning on)")
+    for col in ("scenario", "B", "mode", "steps/s", "copy-steps/s", "transitions/s", "updates/s", "samples/s",
+                "x B=1", "transitions x today"):
+        t.add_column(col, justify="right")
+    for r in loop_rows(default_cases(), steps=steps):
+        t.add_row(r["scenario"], str(r["B"]), r["mode"], f"{r['steps_per_s']:.1f}", f"{r['copy_steps_per_s']:.1f}",
+                  f"{r['transitions_per_s']:.0f}", f"{r['updates_per_s']:.1f}", f"{r['samples_per_s']:.0f}",
+                  f"{r['vs_B1']:.2f}", f"{r['transitions_vs_today']:.2f}")
+    console.print(t)
+    g = Table(title=f"learner alone (random transitions), {device}")
+    for col in ("device", "batch", "replay", "updates/s", "samples/s", "x cpu batch 128"):
+        g.add_column(col, justify="right")
+    for r in learner_rows(device):
+        g.add_row(r["device"], str(r["batch"]), r["replay"], f"{r['updates_per_s']:.1f}", f"{r['samples_per_s']:.0f}",
+                  f"{r['vs_cpu_128']:.1f}")
+    console.print(g)
+    r = short_training(device, steps=steps)
+    console.print(f"short training on {device}: grid-2x2 x{r['B']}, batch 512: {r['steps_per_s']:.1f} steps/s, "
+                  f"{r['transitions_per_s']:.0f} transitions/s, {r['updates_per_s']:.1f} updates/s, "
+                  f"{r['samples_per_s']:.0f} samples/s")
+
+
+__all__ = ["LoopCase", "default_cases", "learner_rows", "learner_speed", "loop_rows", "print_tables", "run_loop", "short_training"]

@@ -1,12 +1,18 @@
 """Train one Rainbow DQN policy shared by all RVs (NARL or Local-RL), CleanRL style.
 
-Read top to bottom: make the env and the agent, then loop over iterations; each
+Read top to bottom: make the vector env (``num_envs`` copies of the scenario in
+lockstep, :func:`make_vector_env`) and the agent, then loop over iterations; each
 iteration runs ``env_steps_per_iteration`` decision steps. At every decision step one
-forward pass answers every RV awaiting a decision; the env reports the per-RV
-transitions it closed (``info["transitions"]``), which feed per-RV n-step accumulators
-and one prioritized replay buffer. At an episode's time limit the open n-step windows
-are emitted with bootstrapping (truncation, not termination); on reset nothing partial
-crosses over, so no transition straddles two episodes.
+forward pass answers every RV awaiting a decision in every copy; the env reports the
+per-RV transitions it closed (``info["transitions"]``), which feed n-step windows keyed
+by (copy, RV) (:mod:`.nstep_vector`) and one prioritized replay buffer. The updates due
+follow the replay ratio, gradient samples per stored transition (:mod:`.learner`); they
+run in this process (``actor_learner=False``: same seed, same result; ``num_envs=1`` with
+``replay_ratio=None`` is the trainer before the vector env, to the bit) or in a learner
+process while this one steps the envs (``actor_learner=True``: two cores, not
+bit-reproducible). At an episode's time limit (all copies end together) the open n-step
+windows are emitted with bootstrapping (truncation, not termination); on reset nothing
+partial crosses over, so no transition straddles two episodes.
 
 A checkpoint (agent, optimizer, noise generator, config, observation layout, scenario,
 and the loop's state: iteration, step and episode counters, arguments) is one file

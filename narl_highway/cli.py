@@ -308,9 +308,23 @@ def bench(
     duration: float = 1500.0,
     grids: str = typer.Option("1,2,4,8,16", help="grid sizes for the scaling table"),
     sumo: bool = typer.Option(True, help="also run libsumo on the same departures"),
+    training: bool = typer.Option(False, "--training", help="instead: the training benchmark (the learning half: "
+                                                            "decision steps, transitions, updates and samples/s)"),
+    device: str = typer.Option("cpu", help="--training: the learner's device for its GPU table (cpu | cuda)"),
+    steps: int = typer.Option(100, help="--training: decision steps per training run"),
 ):
     """Engine vs libsumo on the same Colorado departures, and a scaling table over grids."""
     import resource
+
+    if training:
+        _need("train", "narl bench --training")
+        from .agents.bench_training import print_tables
+
+        try:
+            print_tables(console, device, steps)
+        except (ValueError, RuntimeError) as exc:
+            _fail(str(exc))
+        return
 
     from .simulation import make_departures, make_engine
 
@@ -426,6 +440,12 @@ def train(
     gamma: float = typer.Option(0.99, help="discount factor (the paper: 0.99)"),
     hidden: str = typer.Option("512,512,512", help="hidden layer sizes, comma-separated (the paper: 512,512,512)"),
     demand_scale: float = typer.Option(1.0, help="multiplies every route rate of the scenario's demand"),
+    num_envs: int = typer.Option(1, help="copies of the scenario stepped in lockstep (seeds seed + i), one forward "
+                                         "pass for all their RVs"),
+    replay_ratio: float = typer.Option(8.0, help="gradient samples learned per stored transition (8: today's ratio "
+                                                 "on Colorado); 0: one update per --train-frequency decision steps"),
+    actor_learner: str = typer.Option("off", help="on: a learner process runs the updates while this one steps the "
+                                                  "envs (two cores, not bit-reproducible) | off: one process"),
 ):
     """Train one Rainbow DQN policy shared by all RVs; TensorBoard scalars under run_dir/tb."""
     _need("train", "narl train")
@@ -438,12 +458,19 @@ def train(
             hidden_sizes = tuple(int(x) for x in hidden.split(","))
         except ValueError:
             raise ValueError(f"--hidden takes comma-separated layer sizes such as 512,512,512, got {hidden!r}") from None
+        if actor_learner not in ("on", "off"):
+            raise ValueError(f"--actor-learner takes on or off, got {actor_learner!r}")
+        if not (math.isfinite(replay_ratio) and replay_ratio >= 0):
+            raise ValueError(f"--replay-ratio must be a finite number >= 0 (0: one update per --train-frequency "
+                             f"steps), got {replay_ratio!r}")
         cfg = RainbowConfig(env_steps_per_iteration=steps_per_iteration, learning_starts=learning_starts,
                             buffer_capacity=buffer_capacity, batch_size=batch_size, train_frequency=train_frequency,
-                            target_update_period=target_update, gamma=gamma, hidden_sizes=hidden_sizes)
+                            target_update_period=target_update, gamma=gamma, hidden_sizes=hidden_sizes,
+                            replay_ratio=replay_ratio or None)
         args = TrainArgs(scenario=sc_name(scenario), backend=backend, policy=policy, rv_rate=rv_rate,
                          iterations=iterations, seed=seed, device=device, run_dir=str(rd), duration=duration,
                          checkpoint_every=checkpoint_every, resume=resume, overwrite=overwrite,
+                         num_envs=num_envs, actor_learner=actor_learner == "on",
                          env={"warmup": min(warmup, duration / 2), "demand_scale": demand_scale,
                               "reward": {"alpha": neighbor_weight, "local_waiting": local_waiting}},
                          rainbow=cfg)
@@ -452,9 +479,10 @@ def train(
         _fail(str(exc))
     if resume:
         console.print(f"resumed {rd} from iteration {r['start_iteration']}")
-    console.print(f"checkpoint {r['checkpoint']}: {r['global_step']} decision steps, {r['updates']} updates, "
-                  f"{r['episodes']} episodes in {r['wall_s']:.0f} s on {r['device']} "
-                  f"({r['env_steps_per_s']:.1f} env steps/s, {r['updates_per_s']:.1f} updates/s)")
+    console.print(f"checkpoint {r['checkpoint']}: {r['global_step']} decision steps x {r['num_envs']} copies, "
+                  f"{r['transitions']} transitions, {r['updates']} updates, {r['episodes']} episodes in "
+                  f"{r['wall_s']:.0f} s on {r['device']} ({r['env_steps_per_s']:.1f} env steps/s, "
+                  f"{r['transitions_per_s']:.0f} transitions/s, {r['updates_per_s']:.1f} updates/s)")
 
 
 @app.command()

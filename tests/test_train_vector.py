@@ -124,3 +124,15 @@ def test_actor_learner_trains_a_few_hundred_steps_without_nan_and_resumes(tmp_pa
     args.iterations, args.resume = 4, True
     r2 = train(args, progress=False)
     assert r2["global_step"] == 400 and r2["updates"] > r["updates"]
+
+
+def test_cli_refuses_a_bad_actor_learner_value_and_a_negative_ratio(tmp_path):
+    from typer.testing import CliRunner
+
+    from narl_highway.cli import app
+
+    for opt, want in ((["--actor-learner", "maybe"], "--actor-learner takes on or off"),
+                      (["--replay-ratio", "-1"], "--replay-ratio must be a finite number >= 0")):
+        r = CliRunner().invoke(app, ["train", "--scenario", "grid-1x1", "--run-dir", str(tmp_path / "r"), *opt])
+        assert r.exit_code == 2 and want in r.output, r.output
+        assert not (tmp_path / "r").exists()
