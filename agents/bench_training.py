@@ -33,7 +33,7 @@ class LoopCase:
     label: str = ""
 
 
-def run_loop(case: LoopCase, steps: int, hidden=(512, 512, 512), batch_size: int = 256, replay_ratio: float = 8.0,
+def run_loop(case: LoopCase, steps: int, hidden=(512, 512, 512), batch_size: int = 256, replay_ratio: float = 4.0,
              device: str = "cpu", duration: float = 1500.0, seed: int = 0) -> dict:
     """One training run of ``steps`` decision steps; its rates."""
     from .config import RainbowConfig
@@ -67,8 +67,21 @@ def default_cases(grid_envs=(1, 16, 64), colorado_envs=(1, 8, 16)) -> list[LoopC
     return cases
 
 
-def loop_rows(cases, steps: int = 100, **kw) -> list[dict]:
-    rows = [run_loop(c, steps, **kw) for c in cases]
+def loop_rows(cases, steps: int = 100, replay_ratio: float | None = None, **kw) -> list[dict]:
+    """Each case for ``steps`` decision steps (B > 1 with learning: ``steps // B``, at least 4:
+    about the same transitions). Learning on runs at ``replay_ratio``, or where None at
+    the ratio today's trainer had in this run on the same scenario (its updates x batch /
+    its transitions): the same samples learned per transition, so transitions/s compare."""
+    rows, today_ratio = [], {}
+    bs = kw.get("batch_size", 256)
+    for c in sorted(cases, key=lambda c: not c.legacy):  # today's trainer first: its ratio is the others'
+        n = steps if (c.num_envs == 1 or not c.learning) else max(4, steps // c.num_envs)
+        ratio = replay_ratio if replay_ratio is not None else today_ratio.get(c.scenario, 4.0)
+        row = run_loop(c, n, replay_ratio=ratio, **kw)
+        if c.legacy:
+            today_ratio[c.scenario] = max(row["updates"], 1) * bs / max(row["transitions"], 1)
+        row["replay_ratio"] = today_ratio.get(c.scenario, ratio) if c.legacy else (ratio if c.learning else 0.0)
+        rows.append(row)
     for row in rows:  # ratios against B = 1 of the same scenario: learning off vs off, on vs today's trainer
         same = [r for r in rows if r["scenario"] == row["scenario"]]
         off = next((r for r in same if r["B"] == 1 and r["mode"] == "learning off"), None)
@@ -139,13 +152,14 @@ def print_tables(console, device: str = "cpu", steps: int = 100) -> None:
     resolve_device(device)  # a clear error for cuda without a GPU, before any work
     if steps < 10:
         raise ValueError(f"--steps must be >= 10, got {steps}")
-    t = Table(title=f"training loop, {steps} decision steps per run, 3x512 C51, batch 256, replay ratio 8 (today: 1 "
-                    f"update per step); ratios against B = 1 (learning off) or today's trainer (learning on)")
-    for col in ("scenario", "B", "mode", "steps/s", "copy-steps/s", "transitions/s", "updates/s", "samples/s",
+    t = Table(title=f"training loop, 3x512 C51, batch 256, {steps} decision steps a run (B > 1 learning: steps / B); "
+                    f"learning at today's replay ratio (today: 1 update per decision step); ratios against B = 1 "
+                    f"(learning off) or today's trainer (learning on)")
+    for col in ("scenario", "B", "mode", "ratio", "steps/s", "copy-steps/s", "transitions/s", "updates/s", "samples/s",
                 "x B=1", "transitions x today"):
         t.add_column(col, justify="right")
     for r in loop_rows(default_cases(), steps=steps):
-        t.add_row(r["scenario"], str(r["B"]), r["mode"], f"{r['steps_per_s']:.1f}", f"{r['copy_steps_per_s']:.1f}",
+        t.add_row(r["scenario"], str(r["B"]), r["mode"], f"{r['replay_ratio']:.1f}", f"{r['steps_per_s']:.1f}", f"{r['copy_steps_per_s']:.1f}",
                   f"{r['transitions_per_s']:.0f}", f"{r['updates_per_s']:.1f}", f"{r['samples_per_s']:.0f}",
                   f"{r['vs_B1']:.2f}", f"{r['transitions_vs_today']:.2f}")
     console.print(t)

@@ -75,13 +75,14 @@ class RainbowConfig:
     """Env steps between gradient updates (one batched env step yields many
     transitions, so 1 is a reasonable replay ratio)."""
 
-    replay_ratio: float | None = 8.0
+    replay_ratio: float | None = 4.0
     """Gradient samples learned per stored transition: ``stored * replay_ratio /
     batch_size`` updates are due after each decision step, whatever the number of
-    transitions a step yields. The default is today's ratio on Colorado (one update of
-    256 per decision step at about 32 transitions per step, measured). None: the trainer
-    before it, one update every ``train_frequency`` decision steps (a ratio of
-    batch_size / transitions per step, so 8 on Colorado but 85 on grid-2x2)."""
+    transitions a step yields. The default is the ratio the trainer before it had on
+    Colorado: one update of 256 per decision step at 66 transitions per decision step
+    (measured over a 1,500 s episode, untrained and trained policy alike), 256 / 66 = 3.9.
+    None: that trainer, one update every ``train_frequency`` decision steps (a ratio of
+    batch_size / transitions per step: 3.9 on Colorado but 67 on grid-2x2, 3.8 per step)."""
 
     learning_starts: int = 5000
     """Transitions stored in the replay buffer before the first gradient update."""

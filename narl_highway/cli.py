@@ -442,8 +442,9 @@ def train(
     demand_scale: float = typer.Option(1.0, help="multiplies every route rate of the scenario's demand"),
     num_envs: int = typer.Option(1, help="copies of the scenario stepped in lockstep (seeds seed + i), one forward "
                                          "pass for all their RVs"),
-    replay_ratio: float = typer.Option(8.0, help="gradient samples learned per stored transition (8: today's ratio "
-                                                 "on Colorado); 0: one update per --train-frequency decision steps"),
+    replay_ratio: float = typer.Option(4.0, help="gradient samples learned per stored transition (4: the ratio of one "
+                                                 "update per decision step on Colorado); 0: one update per "
+                                                 "--train-frequency decision steps"),
     actor_learner: str = typer.Option("off", help="on: a learner process runs the updates while this one steps the "
                                                   "envs (two cores, not bit-reproducible) | off: one process"),
 ):

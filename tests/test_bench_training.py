@@ -16,7 +16,7 @@ def test_training_loop_rows_for_learning_off_on_and_actor_learner(one_torch_thre
     today, off1, off2, on, async_ = rows
     assert off1["updates"] == off2["updates"] == 0 and off1["vs_B1"] == 1.0
     assert today["updates"] > 0 and on["updates"] > 0 and async_["updates"] > 0
-    assert on["transitions"] > off1["transitions"]  # two copies yield more transitions per step
+    assert off2["transitions"] > off1["transitions"]  # two copies yield more transitions per step
     assert all(r["transitions_per_s"] > 0 and r["transitions_vs_today"] > 0 for r in rows)
 
 
