@@ -21,7 +21,9 @@ Two learners with one interface (``add``, ``update``, ``policy``, ``save``, ``cl
   ``sync_every`` updates. Two cores work at once; not bit-reproducible (when a weight
   refresh lands depends on timing). The actor waits when the learner falls more than
   ``max_lag`` updates behind, so the replay ratio holds; at ``save`` and ``close`` it
-  waits for every due update.
+  waits for every due update. The learner process is started with ``spawn`` (safe with
+  torch and CUDA), so a script that trains this way needs the ``if __name__ ==
+  "__main__":`` guard (the ``narl`` command has it).
 """
 from __future__ import annotations
 
