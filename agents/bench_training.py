@@ -34,19 +34,20 @@ class LoopCase:
 
 
 def run_loop(case: LoopCase, steps: int, hidden=(512, 512, 512), batch_size: int = 256, replay_ratio: float = 4.0,
-             device: str = "cpu", duration: float = 1500.0, seed: int = 0) -> dict:
-    """One training run of ``steps`` decision steps; its rates."""
+             device: str = "cpu", duration: float = 1500.0, seed: int = 0, warmup: float = 300.0) -> dict:
+    """One training run of ``steps`` decision steps after ``warmup`` s under FCFS (so the
+    timed steps see a loaded network, not the empty one at t = 0); its rates."""
     from .config import RainbowConfig
     from .train import TrainArgs, train
 
-    starts = batch_size if case.learning else 10**9  # learning off: no update ever falls due
+    starts = 64 if case.learning else 10**9  # learning off: no update ever falls due
     cfg = RainbowConfig(hidden_sizes=tuple(hidden), batch_size=batch_size, learning_starts=starts,
                         buffer_capacity=200_000, env_steps_per_iteration=int(steps), iterations=1,
                         replay_ratio=None if case.legacy else replay_ratio)
     with tempfile.TemporaryDirectory() as tmp:
         args = TrainArgs(scenario=case.scenario, iterations=1, seed=seed, device=device, run_dir=tmp,
                          duration=duration, num_envs=case.num_envs, actor_learner=case.actor_learner,
-                         env={"warmup": min(500.0, duration / 2)}, rainbow=cfg)
+                         env={"warmup": min(warmup, duration / 2), "warmup_controller": "fcfs"}, rainbow=cfg)
         r = train(args, progress=False)
     wall = max(r["wall_s"], 1e-9)
     return {"scenario": case.scenario, "B": case.num_envs, "mode": case.label, "steps_per_s": r["global_step"] / wall,
@@ -68,14 +69,14 @@ def default_cases(grid_envs=(1, 16, 64), colorado_envs=(1, 8, 16)) -> list[LoopC
 
 
 def loop_rows(cases, steps: int = 100, replay_ratio: float | None = None, **kw) -> list[dict]:
-    """Each case for ``steps`` decision steps (B > 1 with learning: ``steps // B``, at least 4:
+    """Each case for ``steps`` decision steps (B > 1 with learning: ``steps // B``, at least 2:
     about the same transitions). Learning on runs at ``replay_ratio``, or where None at
     the ratio today's trainer had in this run on the same scenario (its updates x batch /
     its transitions): the same samples learned per transition, so transitions/s compare."""
     rows, today_ratio = [], {}
     bs = kw.get("batch_size", 256)
     for c in sorted(cases, key=lambda c: not c.legacy):  # today's trainer first: its ratio is the others'
-        n = steps if (c.num_envs == 1 or not c.learning) else max(4, steps // c.num_envs)
+        n = steps if (c.num_envs == 1 or not c.learning) else max(2, steps // c.num_envs)
         ratio = replay_ratio if replay_ratio is not None else today_ratio.get(c.scenario, 4.0)
         row = run_loop(c, n, replay_ratio=ratio, **kw)
         if c.legacy:

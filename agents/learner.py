@@ -114,6 +114,7 @@ def _learner_main(cfg_dict, obs_dim, n_actions, seed, resume_path, device, inbox
              else RainbowAgent(obs_dim, n_actions, cfg, seed=seed))
     buffer = make_replay(cfg, obs_dim, seed + 1, agent.device)
     due, beta, since_sync = 0, cfg.per_beta0, 0
+    outbox.put(("ready", None))
 
     def publish() -> None:
         with lock:
@@ -162,7 +163,6 @@ class AsyncLearner:
 
     def __init__(self, agent, cfg, obs_dim: int, seed: int, resume_path=None, sync_every: int = 8,
                  max_lag: int = 32) -> None:
-        import torch
         import torch.multiprocessing as mp
 
         self.agent, self.cfg = agent, cfg  # this process's copy: acting only
@@ -180,7 +180,8 @@ class AsyncLearner:
             str(agent.device), self._inbox, self._outbox, self._shared, self._lock, self._version, self._done,
             self._stats, self.sync_every))
         self._proc.start()
-        self._torch = torch
+        while (msg := self._check(block=True, timeout=1.0)) is None or msg[0] != "ready":
+            pass  # the learner is up (torch imported, agent built) before the first step is timed
 
     @property
     def policy(self):
