@@ -92,6 +92,8 @@ class TrainArgs:
             raise ValueError(f"iterations must be >= 1, got {self.iterations!r}")
         if isinstance(self.num_envs, bool) or not isinstance(self.num_envs, int) or self.num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {self.num_envs!r}")
+        if self.backend == "sumo" and self.num_envs > 1:
+            raise ValueError("--num-envs above 1 needs the light backend: libsumo runs one simulation per process")
         if int(self.checkpoint_every) < 1:
             raise ValueError(f"checkpoint_every must be >= 1, got {self.checkpoint_every!r}")
         self.rainbow.validate()

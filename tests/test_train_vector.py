@@ -136,3 +136,9 @@ def test_cli_refuses_a_bad_actor_learner_value_and_a_negative_ratio(tmp_path):
         r = CliRunner().invoke(app, ["train", "--scenario", "grid-1x1", "--run-dir", str(tmp_path / "r"), *opt])
         assert r.exit_code == 2 and want in r.output, r.output
         assert not (tmp_path / "r").exists()
+
+
+def test_several_copies_on_sumo_are_refused_before_any_work(tmp_path):
+    with pytest.raises(ValueError, match="libsumo runs one simulation per process"):
+        train(_args(tmp_path, backend="sumo", num_envs=2), progress=False)
+    assert not (tmp_path / "run").exists()
