@@ -220,7 +220,7 @@ class AsyncLearner:
 
         while self._requested - self._done.value > lag:
             self._check()
-            time.sleep(0.0005)
+            time.sleep(0.002)  # the learner runs on the other core: poll, do not spin
 
     def _check(self, block: bool = False, timeout: float | None = None):
         try:
