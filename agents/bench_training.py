@@ -34,13 +34,14 @@ class LoopCase:
 
 
 def run_loop(case: LoopCase, steps: int, hidden=(512, 512, 512), batch_size: int = 256, replay_ratio: float = 4.0,
-             device: str = "cpu", duration: float = 1500.0, seed: int = 0, warmup: float = 300.0) -> dict:
+             device: str = "cpu", duration: float = 1500.0, seed: int = 0, warmup: float = 300.0,
+             learning_starts: int = 64) -> dict:
     """One training run of ``steps`` decision steps after ``warmup`` s under FCFS (so the
     timed steps see a loaded network, not the empty one at t = 0); its rates."""
     from .config import RainbowConfig
     from .train import TrainArgs, train
 
-    starts = 64 if case.learning else 10**9  # learning off: no update ever falls due
+    starts = learning_starts if case.learning else 10**9  # learning off: no update ever falls due
     cfg = RainbowConfig(hidden_sizes=tuple(hidden), batch_size=batch_size, learning_starts=starts,
                         buffer_capacity=200_000, env_steps_per_iteration=int(steps), iterations=1,
                         replay_ratio=None if case.legacy else replay_ratio)

@@ -4,7 +4,7 @@ from __future__ import annotations
 from narl_highway.agents.bench_training import LoopCase, learner_rows, loop_rows
 from narl_highway.cli import app
 
-TINY = dict(hidden=(32, 32), batch_size=16, duration=60.0)
+TINY = dict(hidden=(32, 32), batch_size=16, duration=60.0, learning_starts=8)
 
 
 def test_training_loop_rows_for_learning_off_on_and_actor_learner(one_torch_thread):
