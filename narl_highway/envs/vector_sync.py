@@ -103,7 +103,9 @@ class SyncNarlVectorEnv(gym.vector.VectorEnv):
                 seed = [int(s) for s in self._per_copy("seed", seed)]
             self._seed0, self._episode = seed, 0
         elif self._seed0 is None:
-            self._seed0 = int(self.envs[0].config["seed"])
+            self._seed0, self._episode = int(self.envs[0].config["seed"]), 0
+        else:
+            self._episode += 1  # no seed: the next episodes of the sequence
         return self._reset_all(options)
 
     def _reset_all(self, options=None):
