@@ -466,15 +466,23 @@ def transitions(act, t_end, state, lane, pos, speed, k, arrive_time, length, rou
                 n_entries += 1
     # vehicles that entered one lane in this step, front first: each behind the one before
     # it (the lane's vehicles from before are ahead of them all: ``rear``)
-    key = np.empty(n_exits)
+    # ordered by (lane, -position), stable: two keys rather than lane * 1e7 - position,
+    # whose rounding (and quicksort's tie order) would depend on how many lanes there are
+    # (a batched engine's copies, engine/batch.py)
+    stays = np.empty(n_exits, np.bool_)
+    neg_pos = np.empty(n_exits)
+    lane_key = np.empty(n_exits, np.int64)
     for j in range(n_exits):
-        key[j] = exit_to[j] * 1e7 - pos[exit_vehicle[j]] if lane[exit_vehicle[j]] == exit_to[j] else np.inf
-    order = np.argsort(key)
+        stays[j] = lane[exit_vehicle[j]] == exit_to[j]
+        neg_pos[j] = -pos[exit_vehicle[j]]
+        lane_key[j] = exit_to[j] if stays[j] else np.iinfo(np.int64).max
+    by_pos = np.argsort(neg_pos, kind="mergesort")
+    order = by_pos[np.argsort(lane_key[by_pos], kind="mergesort")]
     prev = -1
     free = 0.0
     for q in range(n_exits):
         j = order[q]
-        if key[j] == np.inf:
+        if not stays[j]:
             break  # it went on past the lane it entered
         v, ln = exit_vehicle[j], exit_to[j]
         if ln != prev:
