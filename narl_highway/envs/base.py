@@ -56,7 +56,8 @@ with R_local and R_neighbor evaluated at the decision, R_conflict at the entry. 
 decision is closed exactly once, so the scalar step reward (the sum of the rewards of
 the transitions closed at that step) sums, over an episode, to the total reward of all
 decisions. ``info["transitions"]`` is a :class:`Transitions` (arrays of equal length,
-sorted by RV id; a NamedTuple, so vector envs keep it as one object);
+sorted by RV id; a NamedTuple, so vector envs keep it as one object; its ``env_index``
+is 0 here, the copy in :mod:`narl_highway.envs.vector`);
 ``info["rv_terminated"]`` is its subset with ``terminated=True``.
 
 Per-slot views for logging: ``info["rewards"]`` float32 ``[N]`` and
@@ -110,6 +111,7 @@ class Transitions(NamedTuple):
     decision_time: np.ndarray  # float64 s, simulated time of the decision
     elapsed: np.ndarray  # float64 s from the decision to the closing step
     decision_step: np.ndarray  # int64 env step index of the decision
+    env_index: np.ndarray  # int64 copy index in a vector env (0 in a single env)
 
     @property
     def n(self) -> int:
@@ -127,7 +129,8 @@ class Transitions(NamedTuple):
         z = lambda dt: np.zeros(0, dt)  # noqa: E731
         o = np.zeros((0, obs_dim), np.float32)
         return cls(z(np.int64), z(np.int32), z(np.int32), o, z(np.int8), z(np.float32), z(np.float32), z(np.float32),
-                   z(np.float32), o.copy(), z(bool), z(bool), z(bool), z(bool), z(np.float64), z(np.float64), z(np.int64))
+                   z(np.float32), o.copy(), z(bool), z(bool), z(bool), z(bool), z(np.float64), z(np.float64), z(np.int64),
+                   z(np.int64))
 
 
 def resolve_scenario(value, variant: str | None = None):
@@ -236,12 +239,7 @@ class NarlEnv(gym.Env):
         self.routes = self.scenario.routes(variant)
         if self._rv_mode and self.inter.n == 0:
             raise ConfigError(f"junction_mode 'rv' needs controlled intersections; scenario {self.scenario.name!r} has none")
-        ec = self._engine_config
-        o = c["observation"]
-        self.builder = observation_factory(o["type"], self.graph, self.inter, self.routes,
-                                           zone_length=ec.control_zone_length, waiting_speed=ec.waiting_speed,
-                                           wait_scale=o["wait_scale"], queue_scale=o["queue_scale"],
-                                           hv_spacing=ec.hv.length + ec.hv.min_gap, rv_spacing=ec.rv.length + ec.rv.min_gap)
+        self.builder = self.make_builder(self.graph, self.inter, self.routes)
         self.obs_dim = self.builder.obs_dim
         self.max_rvs = int(c["max_rvs"]) if c["max_rvs"] is not None else self.builder.max_rvs_bound
         self.n_substeps = int(round(c["decision_interval"] / c["step_length"]))
@@ -252,6 +250,16 @@ class NarlEnv(gym.Env):
 
             self._warm_ctrl = make_controller(c["warmup_controller"])
         self.metadata = dict(self.metadata, render_fps=max(1, int(round(1.0 / c["step_length"]))))
+
+    def make_builder(self, graph, inter, routes):
+        """This env's observation type (config ``observation``) on a compiled network (its
+        own, or the tiled copies of a vector env: :mod:`narl_highway.envs.vector`)."""
+        ec = self._engine_config
+        o = self.config["observation"]
+        return observation_factory(o["type"], graph, inter, routes, zone_length=ec.control_zone_length,
+                                   waiting_speed=ec.waiting_speed, wait_scale=o["wait_scale"],
+                                   queue_scale=o["queue_scale"], hv_spacing=ec.hv.length + ec.hv.min_gap,
+                                   rv_spacing=ec.rv.length + ec.rv.min_gap)
 
     @property
     def alpha(self) -> float:
@@ -519,6 +527,7 @@ class NarlEnv(gym.Env):
             next_obs=next_obs, terminated=term_c.copy(), truncated=trunc_c.copy(), conflict=conflict,
             forced=term_c & self._ent_forced[c], decision_time=self._open_time[c].copy(),
             elapsed=self.engine.time - self._open_time[c], decision_step=self._open_step[c].copy(),
+            env_index=np.zeros(len(c), np.int64),
         )
         self._open[c] = False
         self._entered[c] = False
