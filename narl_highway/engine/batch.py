@@ -31,7 +31,7 @@ from ..demand import Departures
 from ..network.intersections import Intersections
 from ..network.lanegraph import LaneGraph
 from ..network.routes import CompiledRoutes
-from ..semantics import STOP
+from ..semantics import GO, STOP
 from .config import EngineConfig
 from .core import PENDING, Engine
 from .kernels import insert_vehicles
@@ -194,6 +194,33 @@ class BatchEngine(Engine):
                 "lane": np.where(lane >= 0, lane - b * self.counts["lane"], lane), "k": self.k[s].copy(),
                 "zone_wait": self.zone_wait[s].copy(), "rv_cmd": self.rv_cmd[s].copy()}
 
+    # -- per-step fixed costs ------------------------------------------------------------
+    def _accumulate_zone_time(self, zone: np.ndarray) -> None:
+        super()._accumulate_zone_time(zone)
+        self._zone_now = (self.step_index, zone)  # this step's zone members (step() just computed them)
+
+    def zone_members(self, act: np.ndarray | None = None) -> np.ndarray:
+        # the observations ask for all of them again after the step: the same array, not recomputed
+        if act is None and getattr(self, "_zone_now", (-1,))[0] == self.step_index and self.step_index > 0:
+            return self._zone_now[1]
+        return super().zone_members(act)
+
+    def _apply_commands(self, vehicles, actions) -> None:
+        # Engine's checks with a mark array instead of isin/unique (sorts): the same errors
+        vehicles = np.asarray(vehicles, dtype=np.int64).reshape(-1)
+        actions = np.asarray(actions).reshape(-1)
+        if vehicles.shape != actions.shape or len(vehicles) == 0:
+            return super()._apply_commands(vehicles, actions)
+        n = len(self.state)
+        count = np.bincount(vehicles[(vehicles >= 0) & (vehicles < n)], minlength=n)
+        awaiting = np.zeros(n, bool)
+        awaiting[self._requests] = True
+        inside = (vehicles >= 0) & (vehicles < n)
+        if not (inside.all() and awaiting[vehicles].all() and count.max() <= 1 and
+                ((actions == STOP) | (actions == GO)).all()):
+            return super()._apply_commands(vehicles, actions)  # raises the engine's error
+        self.rv_cmd[vehicles] = actions.astype(np.int8)
+
     # -- insertion -------------------------------------------------------------------
     def _insert(self) -> None:
         # the single engine takes the pending vehicles up to its searchsorted end; the
@@ -314,7 +341,8 @@ class BatchMetrics(MetricsRecorder):
     def summary(self, copy: int | None = None):
         """Copy ``copy``'s summary, as its single run's ``metrics.summary()``; all copies' (a list) for None."""
         if copy is None:
-            return [self.summary(b) for b in range(self.e.n_copies)]
+            p = self.passages()
+            return [_copy_recorder(self, b, p).summary() for b in range(self.e.n_copies)]
         return _copy_recorder(self, int(copy)).summary()
 
 
@@ -336,7 +364,7 @@ def _single_inter(e: BatchEngine) -> SimpleNamespace:
     return SimpleNamespace(n=n_i, junction=e.inter.junction[:n_i])
 
 
-def _copy_recorder(m: BatchMetrics, b: int) -> MetricsRecorder:
+def _copy_recorder(m: BatchMetrics, b: int, passages: dict | None = None) -> MetricsRecorder:
     e = m.e
     c = e.counts
     I, J = c["inter"], c["junction"]
@@ -354,12 +382,10 @@ def _copy_recorder(m: BatchMetrics, b: int) -> MetricsRecorder:
     r.collisions = int(m.copy_collisions[b])
     r.vehicle_updates = int(m.copy_updates[b])
     r.max_hold = float(m.copy_max_hold[b])
-    lo, hi = e.vehicle_ptr[b], e.vehicle_ptr[b + 1]
-    parts = []
-    for veh, inter, direction, wait, time, is_rv, hold in m._passages:
-        keep = (veh >= lo) & (veh < hi)
-        if keep.any():
-            parts.append((veh[keep] - lo, inter[keep] - b * I, direction[keep] - b * c["dir"], wait[keep], time[keep],
-                          is_rv[keep], hold[keep]))
-    r._passages = parts
+    p = passages if passages is not None else m.passages()
+    keep = p["intersection"] // I == b if I else np.zeros(len(p["vehicle"]), bool)
+    lo = e.vehicle_ptr[b]
+    # one chunk in the single run's order (time, then slot): passages() concatenates the same values
+    r._passages = [(p["vehicle"][keep] - lo, p["intersection"][keep] - b * I, p["direction"][keep] - b * c["dir"],
+                    p["waiting"][keep], p["time"][keep], p["is_rv"][keep], p["hold"][keep])] if keep.any() else []
     return r

@@ -1,0 +1,94 @@
+"""The simulation half of ``narl bench --training``: the vector env with learning off.
+
+:func:`bench_simulation` runs, for each batch size ``B``, one episode of the vector env
+(:mod:`narl_highway.envs.vector`) with random Stop/Go actions from a seeded generator (or
+all Go), timing the steps from the first observation to the time limit (construction and
+the reset's engine build are outside), and reports decision steps/s summed over the
+copies (one vector step is one decision step of every copy), RV transitions/s (closed
+transitions, what a learner stores) and both as ratios against the smallest ``B``
+measured in the same run. :func:`format_table` prints them.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+#: the batch sizes of issue 19's targets, per scenario
+DEFAULT_BATCH_SIZES = {"grid-2x2": (1, 16, 64), "colorado_springs": (1, 8, 16)}
+
+
+def env_id_for(scenario: str) -> tuple[str, dict]:
+    """The env id and config that run ``scenario``."""
+    if scenario == "colorado_springs":
+        return "narl-colorado-v0", {}
+    return "narl-grid-v0", {"scenario": scenario}
+
+
+def bench_simulation(scenario: str = "grid-2x2", batch_sizes=None, duration: float = 600.0, warmup: float | None = None,
+                     actions: str = "random", seed: int = 0, config: dict | None = None) -> list[dict]:
+    """One row per batch size: ``B``, ``steps`` (vector steps), ``seconds``, ``decision_steps_per_s``
+    (summed over copies), ``transitions``, ``transitions_per_s``, ``decisions`` (rows
+    answered) and the ``*_ratio`` against the first batch size."""
+    import gymnasium as gym
+
+    import narl_highway  # noqa: F401 - registers the ids
+
+    if actions not in ("random", "go"):
+        raise ValueError(f"actions must be 'random' or 'go', got {actions!r}")
+    sizes = tuple(batch_sizes or DEFAULT_BATCH_SIZES.get(scenario, (1, 16, 64)))
+    if not sizes or any(int(b) < 1 for b in sizes):
+        raise ValueError(f"batch sizes must be integers >= 1, got {sizes!r}")
+    env_id, base = env_id_for(scenario)
+    cfg = dict(base, duration=float(duration), warmup=float(duration / 3 if warmup is None else warmup))
+    cfg.update(config or {})
+    rows = []
+    for B in sizes:
+        venv = gym.make_vec(env_id, num_envs=int(B), vectorization_mode="vector_entry_point", config=cfg)
+        rng = np.random.default_rng(seed)
+        obs, info = venv.reset(seed=seed)
+        steps = transitions = decisions = 0
+        t0 = time.perf_counter()
+        while True:
+            a = rng.integers(0, 2, len(obs)) if actions == "random" else np.ones(len(obs), np.int64)
+            decisions += len(obs)
+            obs, rew, term, trunc, info = venv.step(a)
+            steps += 1
+            transitions += info["transitions"].n
+            if trunc.all():
+                break
+        dt = time.perf_counter() - t0
+        venv.close()
+        rows.append({"scenario": scenario, "B": int(B), "steps": steps, "seconds": dt,
+                     "decision_steps_per_s": B * steps / dt, "transitions": transitions,
+                     "transitions_per_s": transitions / dt, "decisions": decisions})
+    for r in rows:
+        r["decision_steps_ratio"] = r["decision_steps_per_s"] / rows[0]["decision_steps_per_s"]
+        r["transitions_ratio"] = r["transitions_per_s"] / rows[0]["transitions_per_s"]
+    return rows
+
+
+def format_table(rows: list[dict]) -> str:
+    """A plain-text table of :func:`bench_simulation`'s rows (ratios against the first B)."""
+    head = (f"{'scenario':<18}{'B':>4}{'steps':>7}{'s':>8}{'decision steps/s':>18}{'x B=' + str(rows[0]['B']):>8}"
+            f"{'RV transitions/s':>18}{'x':>7}")
+    lines = [head]
+    for r in rows:
+        lines.append(f"{r['scenario']:<18}{r['B']:>4}{r['steps']:>7}{r['seconds']:>8.2f}"
+                     f"{r['decision_steps_per_s']:>18,.1f}{r['decision_steps_ratio']:>8.2f}"
+                     f"{r['transitions_per_s']:>18,.1f}{r['transitions_ratio']:>7.2f}")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> None:
+    """``python -m narl_highway.envs.bench_vector [scenario ...]``: the table for each scenario."""
+    import sys
+
+    names = list(argv if argv is not None else sys.argv[1:]) or list(DEFAULT_BATCH_SIZES)
+    for name in names:
+        dur = 300.0 if name == "colorado_springs" else 600.0
+        print(format_table(bench_simulation(name, duration=dur)), flush=True)
+
+
+if __name__ == "__main__":
+    main()
