@@ -68,6 +68,7 @@ def test_grid_signals_without_rvs_identical_per_copy():
 def test_grid_rvs_identical_per_copy():
     out = _compare("grid-2x2", "rv", 400.0, [5, 6, 7, 8], [0.6, 0.3, 1.0, 0.0], [1.0, 1.5, 1.0, 0.8])
     assert all(m["passages"] > 0 for m in out) and sum(m["conflicts"] for m in out) > 0
+    assert sum(m["collisions"] for m in out) > 0  # the sparse collision rows are exercised
 
 
 def test_grid_non_dyadic_step_identical_per_copy():

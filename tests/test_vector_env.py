@@ -230,3 +230,17 @@ def test_single_env_transitions_have_env_index_zero():
         if trunc:
             break
     assert seen > 0
+
+
+def test_bench_simulation_table():
+    from narl_highway.envs.bench_vector import bench_simulation, format_table
+
+    rows = bench_simulation("grid-2x2", (1, 2), duration=40.0, warmup=10.0, actions="go")
+    assert [r["B"] for r in rows] == [1, 2] and rows[0]["decision_steps_ratio"] == 1.0
+    assert all(r["steps"] > 0 and r["transitions"] > 0 and r["cpu_seconds"] > 0 for r in rows)
+    table = format_table(rows)
+    assert "decision steps/s" in table and "RV transitions/s" in table and len(table.splitlines()) == 4
+    with pytest.raises(ValueError, match="actions"):
+        bench_simulation("grid-2x2", (1,), duration=40.0, actions="stop")
+    with pytest.raises(ValueError, match="batch sizes"):
+        bench_simulation("grid-2x2", (0,), duration=40.0)

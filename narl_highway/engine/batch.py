@@ -34,6 +34,7 @@ from ..network.routes import CompiledRoutes
 from ..semantics import GO, STOP
 from .config import EngineConfig
 from .core import PENDING, Engine
+from .idm import csr_expand
 from .kernels import insert_vehicles
 from .metrics import MetricsRecorder
 
@@ -221,6 +222,22 @@ class BatchEngine(Engine):
             return super()._apply_commands(vehicles, actions)  # raises the engine's error
         self.rv_cmd[vehicles] = actions.astype(np.int8)
 
+    def collided_foe_rows(self) -> np.ndarray:
+        """The rows of :meth:`Engine.collisions_now` that are True, sorted."""
+        g = self.graph
+        act = self.active
+        inside = act[g.lane_internal[self.lane[act]]]
+        if len(inside) == 0:
+            return np.zeros(0, np.int64)
+        il = self.lane[inside]
+        lp = g.lane_link_offset[il] + self.pos[inside]
+        owner, rows = csr_expand(g.foe_ptr, g.lane_link[il])
+        cross = g.foe_cross_self[rows]
+        cov = (lp[owner] - self.length[inside][owner] <= cross) & (cross <= lp[owner])
+        covered = np.unique(rows[cov]).astype(np.int64)
+        rev = g.foe_reverse[covered]
+        return covered[(rev >= 0) & np.isin(rev, covered)]
+
     # -- insertion -------------------------------------------------------------------
     def _insert(self) -> None:
         # the single engine takes the pending vehicles up to its searchsorted end; the
@@ -272,6 +289,7 @@ class BatchMetrics(MetricsRecorder):
         # zone waiting clocks are sums of dt: with a dyadic dt (1 s, 0.5 s, ...) every sum of
         # them is exact, so per-copy means by bincount equal the single run's np.mean
         self._exact_sums = _dyadic(engine.dt)
+        self._collided_prev = np.zeros(0, np.int64)
 
     def record_step(self, act: np.ndarray, zone: np.ndarray) -> None:
         e = self.e
@@ -301,12 +319,13 @@ class BatchMetrics(MetricsRecorder):
         self.zone_waiting[s] = np.bincount(ctrl[waiting], minlength=n_i)
         if len(wv):
             self._queue_wait(s, cp[wv], e.zone_wait[wv])
-        coll = e.collisions_now()
-        new = coll & ~self._collision_prev
-        self._collision_prev = coll
-        if new.any():
+        # Engine.collisions_now as sparse rows: its dense mask over every foe row of every
+        # copy would cost B times a single run's per step
+        both = e.collided_foe_rows()
+        rows = np.setdiff1d(both, self._collided_prev, assume_unique=True)
+        self._collided_prev = both
+        if len(rows):
             g = e.graph
-            rows = np.flatnonzero(new)
             src = np.searchsorted(g.foe_ptr, rows, side="right") - 1
             pair_first = src < g.foe_link[rows]
             j = g.link_junction[src[pair_first]]

@@ -3,10 +3,16 @@
 :func:`bench_simulation` runs, for each batch size ``B``, one episode of the vector env
 (:mod:`narl_highway.envs.vector`) with random Stop/Go actions from a seeded generator (or
 all Go), timing the steps from the first observation to the time limit (construction and
-the reset's engine build are outside), and reports decision steps/s summed over the
-copies (one vector step is one decision step of every copy), RV transitions/s (closed
-transitions, what a learner stores) and both as ratios against the smallest ``B``
-measured in the same run. :func:`format_table` prints them.
+the reset's engine build are outside; the last step's summaries and autoreset are in),
+and reports decision steps/s summed over the copies (one vector step is one decision
+step of every copy), RV transitions/s (closed transitions, what a learner stores) and
+both as ratios against the first ``B`` measured in the same run. :func:`format_table`
+prints them.
+
+Rates are per second of the process's CPU time (``time.process_time``; the loop is
+single-threaded), with the wall-clock ratio beside them: on a shared machine the wall
+clock measures the other processes as much as this one (seen here: 13 s of CPU in
+41 s of wall time), while the CPU time of the same loop stays put.
 """
 from __future__ import annotations
 
@@ -27,9 +33,11 @@ def env_id_for(scenario: str) -> tuple[str, dict]:
 
 def bench_simulation(scenario: str = "grid-2x2", batch_sizes=None, duration: float = 600.0, warmup: float | None = None,
                      actions: str = "random", seed: int = 0, config: dict | None = None) -> list[dict]:
-    """One row per batch size: ``B``, ``steps`` (vector steps), ``seconds``, ``decision_steps_per_s``
-    (summed over copies), ``transitions``, ``transitions_per_s``, ``decisions`` (rows
-    answered) and the ``*_ratio`` against the first batch size."""
+    """One row per batch size: ``B``, ``steps`` (vector steps), ``cpu_seconds``, ``seconds``
+    (wall), ``decision_steps_per_s`` (summed over copies, per CPU second), ``transitions``,
+    ``transitions_per_s``, ``decisions`` (rows answered), ``wall_decision_steps_per_s`` and
+    the ratios against the first batch size (``decision_steps_ratio``,
+    ``transitions_ratio``, ``wall_ratio``)."""
     import gymnasium as gym
 
     import narl_highway  # noqa: F401 - registers the ids
@@ -48,7 +56,7 @@ def bench_simulation(scenario: str = "grid-2x2", batch_sizes=None, duration: flo
         rng = np.random.default_rng(seed)
         obs, info = venv.reset(seed=seed)
         steps = transitions = decisions = 0
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         while True:
             a = rng.integers(0, 2, len(obs)) if actions == "random" else np.ones(len(obs), np.int64)
             decisions += len(obs)
@@ -57,26 +65,29 @@ def bench_simulation(scenario: str = "grid-2x2", batch_sizes=None, duration: flo
             transitions += info["transitions"].n
             if trunc.all():
                 break
-        dt = time.perf_counter() - t0
+        cpu, wall = time.process_time() - c0, time.perf_counter() - t0
         venv.close()
-        rows.append({"scenario": scenario, "B": int(B), "steps": steps, "seconds": dt,
-                     "decision_steps_per_s": B * steps / dt, "transitions": transitions,
-                     "transitions_per_s": transitions / dt, "decisions": decisions})
+        rows.append({"scenario": scenario, "B": int(B), "steps": steps, "cpu_seconds": cpu, "seconds": wall,
+                     "decision_steps_per_s": B * steps / cpu, "transitions": transitions,
+                     "transitions_per_s": transitions / cpu, "decisions": decisions,
+                     "wall_decision_steps_per_s": B * steps / wall})
     for r in rows:
         r["decision_steps_ratio"] = r["decision_steps_per_s"] / rows[0]["decision_steps_per_s"]
         r["transitions_ratio"] = r["transitions_per_s"] / rows[0]["transitions_per_s"]
+        r["wall_ratio"] = r["wall_decision_steps_per_s"] / rows[0]["wall_decision_steps_per_s"]
     return rows
 
 
 def format_table(rows: list[dict]) -> str:
     """A plain-text table of :func:`bench_simulation`'s rows (ratios against the first B)."""
-    head = (f"{'scenario':<18}{'B':>4}{'steps':>7}{'s':>8}{'decision steps/s':>18}{'x B=' + str(rows[0]['B']):>8}"
-            f"{'RV transitions/s':>18}{'x':>7}")
+    head = (f"{'scenario':<18}{'B':>4}{'steps':>7}{'cpu s':>8}{'wall s':>8}{'decision steps/s':>18}"
+            f"{'x B=' + str(rows[0]['B']):>8}{'RV transitions/s':>18}{'x':>7}{'x wall':>8}")
     lines = [head]
     for r in rows:
-        lines.append(f"{r['scenario']:<18}{r['B']:>4}{r['steps']:>7}{r['seconds']:>8.2f}"
+        lines.append(f"{r['scenario']:<18}{r['B']:>4}{r['steps']:>7}{r['cpu_seconds']:>8.2f}{r['seconds']:>8.2f}"
                      f"{r['decision_steps_per_s']:>18,.1f}{r['decision_steps_ratio']:>8.2f}"
-                     f"{r['transitions_per_s']:>18,.1f}{r['transitions_ratio']:>7.2f}")
+                     f"{r['transitions_per_s']:>18,.1f}{r['transitions_ratio']:>7.2f}{r['wall_ratio']:>8.2f}")
+    lines.append("rates per CPU second of this process (single-threaded loop); x: against the first B")
     return "\n".join(lines)
 
 

@@ -304,9 +304,9 @@ class NarlVectorEnv(VectorEnv):
         if len(open_ids) == 0:
             return Transitions.empty(self.obs_dim)
         term = self._entered[open_ids]
-        row_of = np.full(len(self._open), -1, np.int64)
-        row_of[self._row_veh] = np.arange(len(self._row_veh))
-        has_row = row_of[open_ids] >= 0
+        rv = self._row_veh  # sorted: a search, not a map over every slot of every copy
+        at = np.minimum(np.searchsorted(rv, open_ids), max(len(rv) - 1, 0))
+        has_row = (rv[at] == open_ids) if len(rv) else np.zeros(len(open_ids), bool)
         trunc = np.full(len(open_ids), bool(truncated)) & ~term
         close = term | has_row | trunc
         c = open_ids[close]
@@ -315,7 +315,7 @@ class NarlVectorEnv(VectorEnv):
         term_c, trunc_c, row_c = term[close], trunc[close], has_row[close]
         next_obs = np.zeros((len(c), self.obs_dim), np.float32)
         if row_c.any():
-            next_obs[row_c] = self._rows["obs"][row_of[c[row_c]]]
+            next_obs[row_c] = self._rows["obs"][at[close][row_c]]
         if (~row_c).any():
             next_obs[~row_c] = self.builder.observe(e, self._snap, c[~row_c])["obs"]
         conflict = term_c & self._ent_conflict[c]
