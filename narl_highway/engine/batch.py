@@ -33,7 +33,7 @@ from ..network.lanegraph import LaneGraph
 from ..network.routes import CompiledRoutes
 from ..semantics import GO, STOP
 from .config import EngineConfig
-from .core import PENDING, Engine
+from .core import ACTIVE, PENDING, Engine
 from .idm import csr_expand
 from .kernels import insert_vehicles
 from .metrics import MetricsRecorder
@@ -177,6 +177,7 @@ class BatchEngine(Engine):
         self._times_sorted = self.depart_time[self._by_time]
         self._due_end = 0
         self._waiting = np.zeros(0, np.int64)  # due, not yet inserted (sorted by slot)
+        self._active = _frozen(np.zeros(0, np.int64))
         self.metrics = BatchMetrics(self)
         assert n == self.vehicle_ptr[-1]
 
@@ -196,6 +197,24 @@ class BatchEngine(Engine):
                 "zone_wait": self.zone_wait[s].copy(), "rv_cmd": self.rv_cmd[s].copy()}
 
     # -- per-step fixed costs ------------------------------------------------------------
+    @property
+    def active(self) -> np.ndarray:
+        # kept up to date where the state changes (insertions, arrivals) instead of a scan of
+        # every slot of every copy at each of the ~7 reads of a step; read-only, as shared
+        return self._active
+
+    def _transitions(self, act: np.ndarray, exit_room: np.ndarray) -> None:
+        super()._transitions(act, exit_room)
+        self._drop_arrived()
+
+    def _on_junction_entry(self, veh: np.ndarray, link: np.ndarray) -> None:
+        self._drop_arrived()  # called inside _transitions, after the kernel moved vehicles off
+        super()._on_junction_entry(veh, link)
+
+    def _drop_arrived(self) -> None:
+        a = self._active
+        self._active = _frozen(a[self.state[a] == ACTIVE])
+
     def _accumulate_zone_time(self, zone: np.ndarray) -> None:
         super()._accumulate_zone_time(zone)
         self._zone_now = (self.step_index, zone)  # this step's zone members (step() just computed them)
@@ -257,6 +276,14 @@ class BatchEngine(Engine):
                         g.conn_key, g.conn_to_lane, g.n_edges, self._lane_rear_space(), g.lane_length,
                         self.config.strategic_lookahead, self._incoming_spare)
         self._waiting = cand[self.state[cand] == PENDING]
+        new = cand[self.state[cand] == ACTIVE]
+        if len(new):
+            self._active = _frozen(np.union1d(self._active, new).astype(np.int64))
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
 
 
 def _dyadic(x: float, max_bits: int = 20) -> bool:

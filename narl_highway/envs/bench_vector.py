@@ -4,7 +4,8 @@
 (:mod:`narl_highway.envs.vector`) with random Stop/Go actions from a seeded generator (or
 all Go), timing the steps from the first observation to the time limit (construction and
 the reset's engine build are outside; the last step's summaries and autoreset are in),
-and reports decision steps/s summed over the copies (one vector step is one decision
+all batch sizes interleaved by simulated time (the one furthest behind steps next), and
+reports decision steps/s summed over the copies (one vector step is one decision
 step of every copy), RV transitions/s (closed transitions, what a learner stores) and
 both as ratios against the first ``B`` measured in the same run. :func:`format_table`
 prints them.
@@ -12,7 +13,8 @@ prints them.
 Rates are per second of the process's CPU time (``time.process_time``; the loop is
 single-threaded), with the wall-clock ratio beside them: on a shared machine the wall
 clock measures the other processes as much as this one (seen here: 13 s of CPU in
-41 s of wall time), while the CPU time of the same loop stays put.
+41 s of wall time). CPU time is steadier but not immune (a loaded host's shared caches
+slow the same loop too): hence the interleaving, and ratios rather than rates.
 """
 from __future__ import annotations
 
@@ -31,7 +33,7 @@ def env_id_for(scenario: str) -> tuple[str, dict]:
     return "narl-grid-v0", {"scenario": scenario}
 
 
-def bench_simulation(scenario: str = "grid-2x2", batch_sizes=None, duration: float = 600.0, warmup: float | None = None,
+def bench_simulation(scenario: str = "grid-2x2", batch_sizes=None, duration: float = 1500.0, warmup: float | None = None,
                      actions: str = "random", seed: int = 0, config: dict | None = None) -> list[dict]:
     """One row per batch size: ``B``, ``steps`` (vector steps), ``cpu_seconds``, ``seconds``
     (wall), ``decision_steps_per_s`` (summed over copies, per CPU second), ``transitions``,
@@ -50,26 +52,34 @@ def bench_simulation(scenario: str = "grid-2x2", batch_sizes=None, duration: flo
     env_id, base = env_id_for(scenario)
     cfg = dict(base, duration=float(duration), warmup=float(duration / 3 if warmup is None else warmup))
     cfg.update(config or {})
-    rows = []
+    # All batch sizes run at once, interleaved by simulated time (always the env that is
+    # furthest behind steps next), so that every B meets the same phases of the episode
+    # under the same load of a shared machine; each step is timed on its own.
+    runs = []
     for B in sizes:
         venv = gym.make_vec(env_id, num_envs=int(B), vectorization_mode="vector_entry_point", config=cfg)
-        rng = np.random.default_rng(seed)
         obs, info = venv.reset(seed=seed)
-        steps = transitions = decisions = 0
+        runs.append({"B": int(B), "venv": venv, "rng": np.random.default_rng(seed), "obs": obs, "time": info["time"],
+                     "steps": 0, "transitions": 0, "decisions": 0, "cpu": 0.0, "wall": 0.0, "done": False})
+    while not all(r["done"] for r in runs):
+        r = min((r for r in runs if not r["done"]), key=lambda r: r["time"])
+        obs = r["obs"]
         t0, c0 = time.perf_counter(), time.process_time()
-        while True:
-            a = rng.integers(0, 2, len(obs)) if actions == "random" else np.ones(len(obs), np.int64)
-            decisions += len(obs)
-            obs, rew, term, trunc, info = venv.step(a)
-            steps += 1
-            transitions += info["transitions"].n
-            if trunc.all():
-                break
-        cpu, wall = time.process_time() - c0, time.perf_counter() - t0
-        venv.close()
-        rows.append({"scenario": scenario, "B": int(B), "steps": steps, "cpu_seconds": cpu, "seconds": wall,
-                     "decision_steps_per_s": B * steps / cpu, "transitions": transitions,
-                     "transitions_per_s": transitions / cpu, "decisions": decisions,
+        a = r["rng"].integers(0, 2, len(obs)) if actions == "random" else np.ones(len(obs), np.int64)
+        obs, rew, term, trunc, info = r["venv"].step(a)
+        r["cpu"] += time.process_time() - c0
+        r["wall"] += time.perf_counter() - t0
+        r["decisions"] += len(a)
+        r["steps"] += 1
+        r["transitions"] += info["transitions"].n
+        r["obs"], r["time"], r["done"] = obs, (info["time"] if not trunc.all() else np.inf), bool(trunc.all())
+    rows = []
+    for r in runs:
+        r["venv"].close()
+        B, cpu, wall, steps = r["B"], r["cpu"], r["wall"], r["steps"]
+        rows.append({"scenario": scenario, "B": B, "steps": steps, "cpu_seconds": cpu, "seconds": wall,
+                     "decision_steps_per_s": B * steps / cpu, "transitions": r["transitions"],
+                     "transitions_per_s": r["transitions"] / cpu, "decisions": r["decisions"],
                      "wall_decision_steps_per_s": B * steps / wall})
     for r in rows:
         r["decision_steps_ratio"] = r["decision_steps_per_s"] / rows[0]["decision_steps_per_s"]
@@ -96,9 +106,8 @@ def main(argv=None) -> None:
     import sys
 
     names = list(argv if argv is not None else sys.argv[1:]) or list(DEFAULT_BATCH_SIZES)
-    for name in names:
-        dur = 300.0 if name == "colorado_springs" else 600.0
-        print(format_table(bench_simulation(name, duration=dur)), flush=True)
+    for name in names:  # full training episodes (the env's default 1,500 s, warm-up 500 s)
+        print(format_table(bench_simulation(name, duration=1500.0)), flush=True)
 
 
 if __name__ == "__main__":
