@@ -48,6 +48,9 @@ def _compare(name, mode, duration, seeds, rv_rates, scales, **config):
             for s in singles:
                 s.step()
         for b, s in enumerate(singles):
+            if mode == "rv":
+                got, want = batch.copy_requests(b), s.decision_requests()
+                assert all(np.array_equal(got[k], want[k]) and got[k].dtype == want[k].dtype for k in want), b
             st = batch.copy_state(b)
             for key in ("state", "lane", "pos", "speed", "k", "zone_wait", "rv_cmd"):
                 assert np.array_equal(st[key], getattr(s, key)), (b, batch.step_index, key)

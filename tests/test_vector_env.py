@@ -187,6 +187,11 @@ def test_bad_actions_rejected():
                      rv_rates=[0.5, 1.5])
     with pytest.raises(ValueError, match="num_envs"):
         gym.make_vec("narl-grid-v0", num_envs=0, vectorization_mode="vector_entry_point", config=GRID)
+    with pytest.raises(ValueError, match="light engine only"):
+        gym.make_vec("narl-grid-v0", num_envs=2, vectorization_mode="vector_entry_point",
+                     config=dict(GRID, backend="sumo"))
+    with pytest.raises(ValueError, match="one int or a list|list of 2"):
+        venv.reset(seed=[1, 2, 3])
 
 
 def test_spaces_describe_one_row():

@@ -196,6 +196,17 @@ class BatchEngine(Engine):
                 "lane": np.where(lane >= 0, lane - b * self.counts["lane"], lane), "k": self.k[s].copy(),
                 "zone_wait": self.zone_wait[s].copy(), "rv_cmd": self.rv_cmd[s].copy()}
 
+    def copy_requests(self, b: int) -> dict[str, np.ndarray]:
+        """Copy ``b``'s :meth:`Engine.decision_requests`, in its own ids (as its single run gives them)."""
+        req = self.decision_requests()
+        lo, hi = self.vehicle_ptr[b], self.vehicle_ptr[b + 1]
+        keep = (req["vehicle"] >= lo) & (req["vehicle"] < hi)
+        out = {k: v[keep] for k, v in req.items()}
+        out["vehicle"] = out["vehicle"] - lo
+        out["intersection"] = out["intersection"] - b * self.counts["inter"]
+        out["direction"] = out["direction"] - b * self.counts["dir"]
+        return out
+
     # -- per-step fixed costs ------------------------------------------------------------
     @property
     def active(self) -> np.ndarray:

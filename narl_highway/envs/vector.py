@@ -38,10 +38,10 @@ copies, ordered by (copy, RV id); ``M`` varies from step to step and may be 0.
 only while *no* copy has an awaiting RV. A copy with no row at a step simply drives on,
 as a single env does while it skips idle time, so every copy's simulation, rows and
 metrics are those of a single env with the same seed and the same actions; its
-transitions too, except that one closed by a junction entry (or by a new row) is
-reported at the first *vector* step after it, which a single env that skipped idle
-time may reach later (then ``elapsed``, ``next_obs`` and ``decision_step`` differ;
-with ``skip_idle=False`` both step every decision interval and agree entirely).
+transitions too, except that one closed by a junction entry is reported at the first
+*vector* step after the entry, which a single env that skipped idle time may reach
+later (then ``elapsed`` and ``next_obs`` differ, and ``decision_step`` counts vector
+steps; with ``skip_idle=False`` both step every decision interval and agree entirely).
 
 **Autoreset: SAME_STEP** (``metadata["autoreset_mode"]``). At the step where
 ``truncations`` are all True, ``info["metrics"]`` is the list of the B ended episodes'
@@ -354,6 +354,7 @@ class NarlVectorEnv(VectorEnv):
 
     def close(self, **kwargs) -> None:
         self.engine = None
+        self.closed = True
 
 
 def colorado_vec(num_envs: int = 1, **kwargs) -> NarlVectorEnv:
