@@ -56,7 +56,8 @@ with R_local and R_neighbor evaluated at the decision, R_conflict at the entry. 
 decision is closed exactly once, so the scalar step reward (the sum of the rewards of
 the transitions closed at that step) sums, over an episode, to the total reward of all
 decisions. ``info["transitions"]`` is a :class:`Transitions` (arrays of equal length,
-sorted by RV id; a NamedTuple, so vector envs keep it as one object);
+sorted by RV id; a NamedTuple, so vector envs keep it as one object; its ``env_index``
+is 0 here, the copy in :mod:`narl_highway.envs.vector`);
 ``info["rv_terminated"]`` is its subset with ``terminated=True``.
 
 Per-slot views for logging: ``info["rewards"]`` float32 ``[N]`` and
@@ -238,12 +239,7 @@ class NarlEnv(gym.Env):
         self.routes = self.scenario.routes(variant)
         if self._rv_mode and self.inter.n == 0:
             raise ConfigError(f"junction_mode 'rv' needs controlled intersections; scenario {self.scenario.name!r} has none")
-        ec = self._engine_config
-        o = c["observation"]
-        self.builder = observation_factory(o["type"], self.graph, self.inter, self.routes,
-                                           zone_length=ec.control_zone_length, waiting_speed=ec.waiting_speed,
-                                           wait_scale=o["wait_scale"], queue_scale=o["queue_scale"],
-                                           hv_spacing=ec.hv.length + ec.hv.min_gap, rv_spacing=ec.rv.length + ec.rv.min_gap)
+        self.builder = self.make_builder(self.graph, self.inter, self.routes)
         self.obs_dim = self.builder.obs_dim
         self.max_rvs = int(c["max_rvs"]) if c["max_rvs"] is not None else self.builder.max_rvs_bound
         self.n_substeps = int(round(c["decision_interval"] / c["step_length"]))
@@ -254,6 +250,16 @@ class NarlEnv(gym.Env):
 
             self._warm_ctrl = make_controller(c["warmup_controller"])
         self.metadata = dict(self.metadata, render_fps=max(1, int(round(1.0 / c["step_length"]))))
+
+    def make_builder(self, graph, inter, routes):
+        """This env's observation type (config ``observation``) on a compiled network (its
+        own, or the tiled copies of a vector env: :mod:`narl_highway.envs.vector`)."""
+        ec = self._engine_config
+        o = self.config["observation"]
+        return observation_factory(o["type"], graph, inter, routes, zone_length=ec.control_zone_length,
+                                   waiting_speed=ec.waiting_speed, wait_scale=o["wait_scale"],
+                                   queue_scale=o["queue_scale"], hv_spacing=ec.hv.length + ec.hv.min_gap,
+                                   rv_spacing=ec.rv.length + ec.rv.min_gap)
 
     @property
     def alpha(self) -> float:
