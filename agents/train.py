@@ -133,11 +133,21 @@ def make_env(args: TrainArgs):
 
 def make_vector_env(args: TrainArgs):
     """The vector env the trainer steps (the one place that picks the implementation):
-    ``num_envs`` copies in lockstep, ragged rows ordered by (env_index, rv_id)."""
+    ``num_envs`` copies in lockstep, ragged rows ordered by (env_index, rv_id). Several
+    copies on the light engine run as one batched engine state (``NarlVectorEnv``, the
+    gymnasium vector entry point); one copy, or the SUMO backend, runs as single envs in
+    lockstep (``SyncNarlVectorEnv``: with one copy, exactly the single env, step for step)."""
+    import gymnasium as gym
+
+    from ..envs.registration import register_envs
     from ..envs.vector_sync import SyncNarlVectorEnv
 
     env_id, config = env_id_and_config(args.scenario, args.policy, args.rv_rate, args.backend, args.duration,
                                        args.seed, args.env)
+    if int(args.num_envs) > 1 and args.backend == "light":
+        register_envs()
+        return gym.make_vec(env_id, num_envs=int(args.num_envs), vectorization_mode="vector_entry_point",
+                            config=config)
     return SyncNarlVectorEnv(env_id, num_envs=int(args.num_envs), config=config)
 
 
@@ -173,7 +183,7 @@ def train(args: TrainArgs, progress: bool = True) -> dict:
     _check_run_dir(args)  # before any work: nothing in run_dir is touched if it fails
 
     venv = make_vector_env(args)
-    env = venv.envs[0]  # copy 0: the layout and metadata every copy shares
+    env = venv.template  # one copy: the layout and metadata every copy shares
     meta = checkpoint_metadata(env, args)
     start_iter, global_step, episodes, transitions = 0, 0, 0, 0
     if args.resume:

@@ -149,7 +149,7 @@ def test_same_step_autoreset():
     assert trunc.all() and len(info["metrics"]) == 2
     assert info["transitions"].truncated.any()
     seeds = venv.episode_seeds
-    assert not np.array_equal(seeds, first_seeds)
+    assert seeds.tolist() == [11, 12]  # episode k of copy i: seed + k * B + i, as SyncNarlVectorEnv
     # the returned rows are the first decision step of the next episodes
     for b, s in enumerate(_singles(config, 2)):
         so, si = s.reset(seed=int(seeds[b]))

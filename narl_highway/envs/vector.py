@@ -48,8 +48,11 @@ steps; with ``skip_idle=False`` both step every decision interval and agree enti
 summaries (each the single env's ``info["metrics"]``), ``info["transitions"]`` holds
 their last closed transitions (``truncated`` True, bootstrapping from ``next_obs``),
 and the returned ``obs``/``env_index``/``rv_ids`` are the first decision step of the
-next episodes, whose seeds are drawn from the vector env's generator (seeded by
-``reset``); ``episode_seeds`` holds the seeds of the running episodes.
+next episodes. Seeds continue the sequence of ``reset(seed=s)``: the k-th episode
+(k = 0 at reset) of copy i has seed ``s + k * B + i`` (``s_i + k * B`` for a list), as
+in :class:`~narl_highway.envs.vector_sync.SyncNarlVectorEnv`, so a run resumed with
+``reset(seed=s + k * B)`` continues it exactly; ``reset()`` without a seed starts the
+next episodes of the sequence. ``episode_seeds`` holds the seeds of the running episodes.
 
 **Spaces.** ``single_observation_space`` is the space of ONE row, ``Box(0, 1, (F,))``,
 and ``single_action_space`` that of one row's action, ``Discrete(2)``: with ragged
@@ -75,7 +78,6 @@ from .base import NarlEnv, Transitions
 from .config import ConfigError, merge_config, validate_config
 from .rewards import decision_components
 
-_SEED_BOUND = 2**31 - 1  # as a single env draws its next episode seed
 
 
 class NarlVectorEnv(VectorEnv):
@@ -115,7 +117,8 @@ class NarlVectorEnv(VectorEnv):
         self.render_mode = None
         self.engine: BatchEngine | None = None
         self.episode_seeds = np.zeros(B, np.int64)
-        self._np_random = None
+        self._seed_base: np.ndarray | None = None  # copy i's seed of episode 0 (see "Autoreset")
+        self._episode = 0
 
     def _per_copy(self, name, values, default) -> np.ndarray:
         if values is None:
@@ -131,18 +134,19 @@ class NarlVectorEnv(VectorEnv):
     # ==================================================================================
     def reset(self, *, seed=None, options: dict | None = None):
         B = self.num_envs
-        if seed is None and self._np_random is None:
-            seed = int(self.config["seed"])
-        if seed is None:
-            seeds = self.np_random.integers(_SEED_BOUND, size=B)
-        elif np.ndim(seed) == 0:
-            seeds = int(seed) + np.arange(B)
-            self._np_random = np.random.default_rng(int(seed))
+        if seed is not None:
+            if np.ndim(seed) == 0:
+                base = int(seed) + np.arange(B, dtype=np.int64)
+            else:
+                base = np.asarray(seed, np.int64).reshape(-1)
+                if len(base) != B:
+                    raise ValueError(f"seed must be an int or a list of {B} ints (one per copy), got {len(base)}")
+            self._seed_base, self._episode = base, 0
+        elif self._seed_base is None:
+            self._seed_base, self._episode = int(self.config["seed"]) + np.arange(B, dtype=np.int64), 0
         else:
-            seeds = np.asarray(seed, np.int64).reshape(-1)
-            if len(seeds) != B:
-                raise ValueError(f"seed must be an int or a list of {B} ints (one per copy), got {len(seeds)}")
-            self._np_random = np.random.default_rng([int(s) for s in seeds])
+            self._episode += 1  # no seed: the next episodes of the sequence
+        seeds = self._seed_base + self._episode * B
         departures = (options or {}).get("departures")
         if departures is not None and len(departures) != B:
             raise ValueError(f"options['departures'] must hold one Departures per copy ({B}), got {len(departures)}")
@@ -207,7 +211,8 @@ class NarlVectorEnv(VectorEnv):
             with warnings.catch_warnings():  # all-NaN columns (an intersection without traffic) are expected
                 warnings.simplefilter("ignore", RuntimeWarning)
                 metrics = e.metrics.summary()
-            self._start(self.np_random.integers(_SEED_BOUND, size=B).astype(np.int64))
+            self._episode += 1
+            self._start(self._seed_base + self._episode * B)
             obs = self._observe()
         info = self._info(closed)
         if metrics is not None:

@@ -91,6 +91,12 @@ class SyncNarlVectorEnv(gym.vector.VectorEnv):
         return values
 
     # ------------------------------------------------------------------------------------
+    @property
+    def template(self):
+        """One copy's env (the config, scenario and observation layout every copy shares),
+        as :class:`~narl_highway.envs.vector.NarlVectorEnv` has it."""
+        return self.envs[0]
+
     def _seeds(self) -> list[int]:
         k, b = self._episode, self.num_envs
         if isinstance(self._seed0, list):
