@@ -513,8 +513,24 @@ def validate(
     workers: int = typer.Option(1, help="SUMO processes at a time (one simulation per process)"),
     timeout: float = typer.Option(3600.0, help="s per SUMO run before it is killed and recorded as failed"),
     quick: bool = typer.Option(False, "--quick", help="reduced variant for CI (grid-2x2, 300 s, 1 seed, 2 scales, 2 controllers)"),
+    suite: bool = typer.Option(False, "--suite", help="every network of `narl scenario list` (or those --scenario lists, "
+                               "comma-separated) into one results folder; default 6 seeds, scales 0.75,1.0, 1000 s, last "
+                               "700 s measured (--quick: grid-2x2, cologne1, ingolstadt1, 1 scale, 2 controllers, 300 s)"),
+    executor: str = typer.Option("process", help="process (local process pool, --workers at a time) | ray (a local Ray, "
+                                 "or the cluster at --address); every SUMO run in a fresh process either way"),
+    address: Optional[str] = typer.Option(None, help="Ray cluster address for --executor ray (default: a local Ray)"),
+    retries: int = typer.Option(0, help="make a failed run again up to N more times in this call (each failure is recorded)"),
 ):
     """Replay the same demand on the light engine and on SUMO; CSV, report.md and plots with agreement metrics; resumable."""
+    from .validation.executors import check_executor
+
+    if retries < 0:
+        _fail(f"--retries must be >= 0, got {retries}")
+    try:
+        check_executor(executor, address)
+    except (ValueError, ImportError) as exc:
+        _fail(str(exc))
+    run_opts = dict(executor=executor, address=address, retries=retries)
     from .simulation import check_run_size
     from .validation.crosscheck import preflight, resolve_args, run_validation
     from .validation.sumo_runtime import SumoUnavailableError
@@ -545,6 +561,11 @@ def validate(
     seed_list = floats(seeds, "seeds")
     if seed_list is not None and any(s != int(s) for s in seed_list):
         _fail(f"--seeds takes comma-separated integers, got {seeds!r}")
+    if suite:
+        return _validate_suite(quick, scenario, seed_list, floats(scales, "scales"), controller_names, plugins, ckpts,
+                               dict(duration=duration, measure_last=measure_last, rv_rate=rv_rate,
+                                    out_dir=None if out_dir is None else str(out_dir), workers=workers, timeout=timeout),
+                               run_opts)
     try:
         args = resolve_args(quick, scenario=scenario, seeds=None if seed_list is None else [int(s) for s in seed_list],
                             scales=floats(scales, "scales"),
@@ -567,7 +588,7 @@ def validate(
                   f"{len(args.seeds)} seeds x 2 backends = {n} runs, {args.duration:g} s each (SUMO {version}); "
                   f"results in {args.out_dir}")
     with _warnings_as_lines():
-        r = run_validation(args, check=False)
+        r = run_validation(args, check=False, **run_opts)
     console.print(f"{r['executed']} runs made now ({r['finished_before']} finished before), "
                   f"{len(r['failed'])} failed now")
     for label, err in r["failed"]:
@@ -581,6 +602,47 @@ def validate(
                   f"{ag['pearson_per_intersection']:.3f}, throughput ratio {ag['throughput_ratio']:.3f}, "
                   f"wall-clock ratio light/SUMO {ag['wall_ratio']:.3f}")
     console.print("targets: " + ", ".join(f"{k} {'holds' if v else 'MISSED'}" for k, v in t.items()))
+    console.print(f"report {r['report']}; plots {', '.join(r['plots'])}; results {r['csv']}")
+
+
+def _validate_suite(quick, scenario, seed_list, scales, controller_names, plugins, ckpts, given, run_opts) -> None:
+    """``narl validate --suite``: every network into one results folder, then the suite report."""
+    from .simulation import check_run_size
+    from .validation.suite import preflight_suite, resolve_suite_args, run_suite
+    from .validation.sumo_runtime import SumoUnavailableError
+
+    names = None if scenario is None else [x.strip() for x in scenario.split(",") if x.strip()]
+    try:
+        args = resolve_suite_args(quick, scenarios=names, seeds=None if seed_list is None else [int(s) for s in seed_list],
+                                  scales=scales, controllers=controller_names, plugins=plugins or None,
+                                  checkpoints=ckpts, **given)
+        args.validate()
+        for name in args.scenarios:  # a clear error for an unknown network before any work
+            check_run_size(_load(name), args.base.duration, demand_scale=max(args.base.scales))
+        version = preflight_suite(args)
+    except typer.Exit:
+        raise
+    except SumoUnavailableError as exc:
+        _fail(f"SUMO is needed for validate: {exc}")
+    except (ValueError, FileNotFoundError, RuntimeError) as exc:
+        _fail(str(exc))
+    n = len(args.points())
+    b = args.base
+    console.print(f"validate --suite: {len(args.scenarios)} networks x {len(b.methods)} controllers x {len(b.scales)} "
+                  f"scales x {len(b.seeds)} seeds x 2 backends = {n} runs, {b.duration:g} s each (SUMO {version}, "
+                  f"executor {run_opts['executor']}); results in {b.out_dir}")
+    with _warnings_as_lines():
+        r = run_suite(args, check=False, **run_opts)
+    console.print(f"{r['executed']} runs made now ({r['finished_before']} finished before), {len(r['failed'])} failed")
+    for lab, err in r["failed"]:
+        console.print(f"  [red]failed[/] {lab}: {err[:300]}")
+    if not r["complete"]:
+        _fail(f"INCOMPLETE: {len(r['missing'])} of {n} runs missing; {r['report']} is marked INCOMPLETE "
+              "(rerun the same command to retry them)")
+    for net, t in r["targets"].items():
+        met = [k for k, v in t.items() if v["status"] == "met"]
+        missed = [k for k, v in t.items() if v["status"] == "missed"]
+        console.print(f"{net}: {len(met)} targets met, missed: {', '.join(missed) or 'none'}")
     console.print(f"report {r['report']}; plots {', '.join(r['plots'])}; results {r['csv']}")
 
 

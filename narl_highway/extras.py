@@ -8,6 +8,7 @@ imports none of these at import time. Extras (``pip install "narl_highway[NAME]"
 - ``train``: tensorboard (``narl train`` writes its scalars there);
 - ``render``: highway-env (its pygame drawing) and imageio-ffmpeg (``narl render``);
 - ``pettingzoo``: the PettingZoo adapter (:class:`narl_highway.envs.NarlParallelEnv`);
+- ``ray``: Ray (``narl validate --executor ray``);
 - ``dev``: all of them and pytest (what the tests need).
 """
 from __future__ import annotations
@@ -22,6 +23,7 @@ EXTRAS = {
     "train": ("tensorboard",),
     "render": ("highway_env", "pygame", "imageio", "imageio_ffmpeg"),
     "pettingzoo": ("pettingzoo",),
+    "ray": ("ray",),
 }
 _EXTRA_OF = {m: extra for extra, mods in EXTRAS.items() for m in mods}
 

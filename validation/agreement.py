@@ -144,8 +144,8 @@ def aggregate(rows: Sequence[dict], args: ValidateArgs) -> dict:
 
 # ================================================================================ agreement and targets
 def agreement(agg: dict, methods: Sequence[str], scales: Sequence[float]) -> dict:
-    """The agreement metrics and the issue's targets from :func:`aggregate`'s output
-    (points that lack a backend are left out)."""
+    """The agreement metrics and the targets (same ranking, Spearman, HV-only factor) from
+    :func:`aggregate`'s output (points that lack a backend are left out)."""
     pts = [(m, float(sc)) for m in methods for sc in scales if len(agg.get((m, float(sc)), {})) == 2]
     res: dict[str, Any] = {"points": pts}
 

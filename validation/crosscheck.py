@@ -47,13 +47,15 @@ __all__ = ["ValidateArgs", "QUICK", "RULE_CONTROLLERS", "HV_ONLY", "LABELS", "KE
 
 
 def run_validation(args: ValidateArgs, progress: bool = True, runner: Callable | None = None,
-                   check: bool = True) -> dict:
+                   check: bool = True, executor: str = "process", retries: int = 0, address: str | None = None) -> dict:
     """Run the missing points, then write the report. Returns ``executed`` (runs made by
     this call), ``failed`` (labels and errors of this call's failures), ``finished_before``
     (points already done before this call), ``complete``,
     ``missing`` and the paths (``csv``, ``report``, ``plots``) and ``agreement``.
 
-    ``runner`` replaces :func:`run_point` (tests); ``check=False`` skips :func:`preflight`."""
+    ``runner`` replaces :func:`run_point` (tests); ``check=False`` skips :func:`preflight`;
+    ``executor``, ``retries`` and ``address``: where the SUMO runs go and how often a failed
+    one is made again (:func:`.sweep.run_jobs`)."""
     if check:
         preflight(args)
     else:
@@ -66,7 +68,8 @@ def run_validation(args: ValidateArgs, progress: bool = True, runner: Callable |
     rows = read_rows(csv_path)
     ok_before = {row_key(r) for r in rows if r["status"] == "ok"}
     finished_before = sum(args.key(*p) in ok_before for p in args.points())  # failed ones are retried
-    executed, failed = run_missing(args, rows, csv_path, runner or run_point, progress)
+    executed, failed = run_missing(args, rows, csv_path, runner or run_point, progress, executor=executor,
+                                   retries=retries, address=address)
     report = write_report(args, rows)
     report.update(executed=executed, failed=failed, finished_before=finished_before, csv=str(csv_path))
     return report

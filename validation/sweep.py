@@ -25,7 +25,7 @@ from narl_highway.results_folder import read_results_csv
 
 __all__ = ["ValidateArgs", "QUICK", "FULL", "RULE_CONTROLLERS", "HV_ONLY", "BACKENDS", "KEY_COLUMNS",
            "METRIC_COLUMNS", "COLUMNS", "resolve_args", "preflight", "run_point", "run_missing", "missing_points",
-           "label", "row_key", "read_rows", "write_rows"]
+           "label", "row_key", "read_rows", "write_rows", "run_jobs", "todo_points"]
 
 #: controller -> (junction mode, uses the RV rate, rule controller name or None), from the
 #: one name -> mode mapping (narl_highway.controllers.junction_mode)
@@ -230,22 +230,45 @@ def _point_kwargs(args: ValidateArgs, controller: str, scale: float, seed: int, 
 
 
 def run_missing(args: ValidateArgs, rows: list[dict], csv_path: str | Path, runner: Callable = run_point,
-                progress: bool = True) -> tuple[int, list[tuple[str, str]]]:
-    """Run the requested points that have no ok row in ``rows``: light runs in this
-    process, SUMO runs in fresh spawned processes, ``args.workers`` at a time. Each
-    result (ok, or failed with its error) replaces its point's row in ``rows`` or is
-    appended, and ``csv_path`` is rewritten after every run (an interruption loses at
-    most the runs in flight). Returns the runs made and the (label, error) of the failed ones."""
+                progress: bool = True, executor: str = "process", retries: int = 0,
+                address: str | None = None) -> tuple[int, list[tuple[str, str]]]:
+    """Run the requested points of ``args`` that have no ok row in ``rows``
+    (:func:`run_jobs`). Returns the runs made and the (label, error) of the failed ones."""
+    return run_jobs([(args, p) for p in todo_points(args, rows)], rows, csv_path, runner, progress,
+                    executor=executor, retries=retries, address=address)
+
+
+def todo_points(args: ValidateArgs, rows: Sequence[dict]) -> list[tuple]:
+    """The requested points of ``args`` without an ok row."""
+    ok = {row_key(r) for r in rows if r["status"] == "ok"}
+    return [p for p in args.points() if args.key(*p) not in ok]
+
+
+def run_jobs(jobs: Sequence[tuple[ValidateArgs, tuple]], rows: list[dict], csv_path: str | Path,
+             runner: Callable = run_point, progress: bool = True, executor: str = "process", retries: int = 0,
+             address: str | None = None) -> tuple[int, list[tuple[str, str]]]:
+    """Run ``jobs`` (``(args, point)`` pairs; the args of one job give its settings, so
+    one call can run the points of several scenarios): light runs in this process, SUMO
+    runs each in a fresh spawned process through ``executor`` (:mod:`.executors`:
+    ``"process"``, ``args.workers`` at a time, or ``"ray"``). Each result (ok, or failed
+    with its error) replaces its point's row in ``rows`` or is appended, and ``csv_path``
+    is rewritten after every run (an interruption loses at most the runs in flight). A
+    failed run is recorded, then made again up to ``retries`` more times in this call.
+    Returns the runs made (attempts) and the (label, error) of the runs still failed."""
     from tqdm import tqdm
 
-    from .isolation import run_isolated_many
+    from .executors import execute
 
     index = {row_key(r): i for i, r in enumerate(rows)}
-    todo = [p for p in args.points() if not (args.key(*p) in index and rows[index[args.key(*p)]]["status"] == "ok")]
-    failed: list[tuple[str, str]] = []
+    last_error: dict[tuple, tuple[str, str]] = {}
+    made = 0
+    several = len({a.scenario for a, _ in jobs}) > 1
 
-    def record(point, value: dict | None, error: str, wall_total: float | None = None) -> None:
-        row = {k: v for k, v in zip(KEY_COLUMNS, args.key(*point))}
+    def _job_label(a: ValidateArgs, point) -> str:
+        return f"{a.scenario}: {label(point)}" if several else label(point)
+
+    def record(a: ValidateArgs, point, value: dict | None, error: str, wall_total: float | None = None) -> None:
+        row = {k: v for k, v in zip(KEY_COLUMNS, a.key(*point))}
         row.update({k: math.nan for k in METRIC_COLUMNS}, per_intersection_waiting="", per_intersection_passages="",
                    sumo_version="", wall_s=math.nan, wall_total_s=math.nan)
         if value is not None:
@@ -263,34 +286,49 @@ def run_missing(args: ValidateArgs, rows: list[dict], csv_path: str | Path, runn
             rows.append(row)
         write_rows(csv_path, rows)
         if value is None:
-            failed.append((label(point), row["error"]))
+            last_error[k] = (_job_label(a, point), row["error"])
+        else:
+            last_error.pop(k, None)
 
-    light = [p for p in todo if p[3] == "light"]
-    sumo = [p for p in todo if p[3] == "sumo"]
-    if light and runner is run_point:
-        _warm_up(args)
+    todo = list(jobs)
     with tqdm(total=len(todo), desc="validate", unit="run", disable=not progress) as bar:
-        for p in light:
-            bar.set_postfix_str(label(p))
-            try:
-                value = runner(**_point_kwargs(args, *p))
-                record(p, value, "")
-            except Exception as exc:  # noqa: BLE001 -- recorded for the point; the others go on
-                record(p, None, f"{type(exc).__name__}: {exc}")
-            bar.update(1)
-        w = int(args.workers)
-        for i in range(0, len(sumo), w):
-            batch = sumo[i:i + w]
-            bar.set_postfix_str(", ".join(label(p) for p in batch))
-            results = run_isolated_many(runner, [_point_kwargs(args, *p) for p in batch], max_workers=w,
-                                        timeout=args.timeout, labels=[label(p) for p in batch])
-            for p, res in zip(batch, results):
-                if res.ok:
-                    record(p, res.value, "", wall_total=res.wall_s)
-                else:
-                    record(p, None, res.error.summary if res.error is not None else "unknown failure")
+        for attempt in range(int(retries) + 1):
+            if not todo:
+                break
+            if attempt:
+                bar.total += len(todo)
+                bar.refresh()
+            failed_now: list[tuple[ValidateArgs, tuple]] = []
+            light = [j for j in todo if j[1][3] == "light"]
+            sumo = [j for j in todo if j[1][3] == "sumo"]
+            if light and runner is run_point and attempt == 0:
+                for a in {a.scenario: a for a, _ in light}.values():
+                    _warm_up(a)
+            for a, p in light:
+                bar.set_postfix_str(_job_label(a, p))
+                try:
+                    record(a, p, runner(**_point_kwargs(a, *p)), "")
+                except Exception as exc:  # noqa: BLE001 -- recorded for the point; the others go on
+                    record(a, p, None, f"{type(exc).__name__}: {exc}")
+                    failed_now.append((a, p))
+                made += 1
                 bar.update(1)
-    return len(todo), failed
+            if sumo:
+                a0 = sumo[0][0]
+                labels = [_job_label(a, p) for a, p in sumo]
+                for i, res in execute(runner, [_point_kwargs(a, *p) for a, p in sumo], labels, executor=executor,
+                                      workers=int(a0.workers), timeout=a0.timeout, address=address):
+                    a, p = sumo[i]
+                    bar.set_postfix_str(labels[i])
+                    if res.ok:
+                        record(a, p, res.value, "", wall_total=res.wall_s)
+                    else:
+                        record(a, p, None, res.error.summary if res.error is not None else "unknown failure")
+                        failed_now.append((a, p))
+                    made += 1
+                    bar.update(1)
+            todo = failed_now
+    return made, list(last_error.values())
 
 
 def _warm_up(args: ValidateArgs) -> None:
