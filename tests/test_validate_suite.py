@@ -68,8 +68,10 @@ def test_targets_met_missed_by_how_much_and_na():
     # a Spearman over 2 points (always +-1) is never a target met
     assert t["spearman"]["status"] == "n/a" and "2 points" in t["spearman"]["text"]
     assert t["pairs"]["status"] == "n/a"
-    assert t["conflicts"]["status"] == "missed" and "2 / 300" in t["conflicts"]["text"]
+    assert t["conflicts"]["status"] == "missed" and t["conflicts"]["text"] == "2 / 300 (10.0x beyond the band)"
     assert t["collisions"]["status"] == "n/a"  # none in either backend
+    pts[0]["light"]["collisions"] = 1.0  # 1 against 0: the same order of magnitude (add-one)
+    assert sr.evaluate_targets(_stats(pts))["collisions"] == {"status": "met", "text": "1 / 0"}
 
 
 def test_spearman_target_over_enough_points():
@@ -132,7 +134,8 @@ def _metrics(rows):
 
 def test_ray_executor_gives_the_process_pools_rows(tmp_path):
     ray = pytest.importorskip("ray")
-    args = vs.resolve_suite_args(quick=True, scenarios=["cologne1"], controllers=["hv_signalized"],
+    # a 2-point sweep (2 controllers, 1 scale, 1 seed) on both backends
+    args = vs.resolve_suite_args(quick=True, scenarios=["cologne1"], controllers=["hv_signalized", "fcfs"],
                                  duration=120.0, measure_last=100.0, out_dir=str(tmp_path / "pool"))
     pool = vs.run_suite(args, progress=False)
     assert pool["complete"]
@@ -142,9 +145,9 @@ def test_ray_executor_gives_the_process_pools_rows(tmp_path):
         got = vs.run_suite(args, progress=False, executor="ray")
     finally:
         ray.shutdown()
-    assert got["complete"] and got["executed"] == 2
+    assert got["complete"] and got["executed"] == 4
     a, b = read_rows(tmp_path / "pool" / "results.csv"), read_rows(tmp_path / "ray" / "results.csv")
-    assert len(a) == 2 and _metrics(a) == _metrics(b)
+    assert len(a) == 4 and _metrics(a) == _metrics(b)
 
 
 def flaky_sumo_runner(**kw):

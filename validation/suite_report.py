@@ -57,11 +57,12 @@ TARGETS = {
     "rv_waiting": "FCFS and always-Go waiting per passage within ±25 % of SUMO (every point)",
     "spearman": f"Spearman of waiting over the points >= {SPEARMAN_SUITE_TARGET:g}",
     "pairs": "every controller pair that SUMO orders (95 % paired interval) is ordered alike by the light engine",
-    "conflicts": "conflicts within an order of magnitude of SUMO (0.1-10x, summed over the points)",
-    "collisions": "collisions within an order of magnitude of SUMO (0.1-10x, summed over the points)",
+    "conflicts": "conflicts within an order of magnitude of SUMO ((light + 1) / (SUMO + 1) in 0.1-10, summed over the points)",
+    "collisions": "collisions within an order of magnitude of SUMO (the same test)",
 }
 _COUNTS = (("passages", "passages"), ("arrived", "arrivals"), ("total_time_spent_h", "total time spent"),
-           ("insertion_queue", "insertion queue"), ("conflicts_controlled", "conflicts"), ("collisions", "collisions"))
+           ("insertion_queue", "insertion queue"), ("conflicts_controlled", "conflicts"), ("collisions", "collisions"),
+           ("wall_s", "seconds in the run loop"))
 
 
 # ================================================================================ statistics
@@ -129,10 +130,14 @@ def network_stats(rows: Sequence[dict], args) -> dict:
         a, b = p["light"].get("pi_waiting"), p["sumo"].get("pi_waiting")
         if a is not None and b is not None and len(a) == len(b):
             xs.append(a), ys.append(b)
-    pl, ps = (np.concatenate(xs), np.concatenate(ys)) if xs else (np.zeros(0), np.zeros(0))
-    st["pearson_per_intersection"] = pearson(pl, ps)
-    st["pearson_n"] = int(np.sum(np.isfinite(pl) & np.isfinite(ps)))
+    st["pi"] = (np.concatenate(xs), np.concatenate(ys)) if xs else (np.zeros(0), np.zeros(0))
+    st.update(_pearson(*st["pi"]))
     return st
+
+
+def _pearson(pl: np.ndarray, ps: np.ndarray) -> dict:
+    n = int(np.sum(np.isfinite(pl) & np.isfinite(ps)))
+    return {"pearson_per_intersection": pearson(pl, ps) if n >= MIN_CORRELATION_POINTS else math.nan, "pearson_n": n}
 
 
 def _summaries(pts: list[dict]) -> dict:
@@ -150,9 +155,9 @@ def pooled_stats(per_network: list[dict]) -> dict:
     pts = [p for st in per_network for p in st["points"]]
     st = {"network": "pooled", "points": pts, "n_points": len(pts), **_summaries(pts)}
     st["pairs"] = [p for s in per_network for p in s["pairs"]]
-    pl = [s["pearson_per_intersection"] for s in per_network]
-    st["pearson_per_intersection"] = math.nan if not pl else math.nan  # pooled over networks: not one layout
-    st["pearson_n"] = 0
+    pi = [s["pi"] for s in per_network]
+    st.update(_pearson(np.concatenate([a for a, _ in pi]) if pi else np.zeros(0),
+                       np.concatenate([b for _, b in pi]) if pi else np.zeros(0)))
     return st
 
 
@@ -170,7 +175,8 @@ def _worst(pts: list[dict], key: str, band) -> dict:
     r_lo, r_hi = min(x[0] for x in rs), max(x[0] for x in rs)
     off = _band(r, band)
     where = f"{_label_m(p['controller'])} x{p['scale']:g}"
-    text = f"{r_lo:.2f}-{r_hi:.2f}" if off == 0 else f"{_f(r)} at {where} ({_f(off)} outside {band[0]:g}-{band[1]:g})"
+    span = f"{r_lo:.2f}" if f"{r_lo:.2f}" == f"{r_hi:.2f}" else f"{r_lo:.2f}-{r_hi:.2f}"
+    text = span if off == 0 else f"{_f(r)} at {where} ({_f(off)} outside {band[0]:g}-{band[1]:g})"
     return {"status": "met" if off == 0 else "missed", "text": text, "by": off}
 
 
@@ -203,9 +209,10 @@ def evaluate_targets(st: dict) -> dict:
         if not (math.isfinite(lt) and math.isfinite(su)) or (lt == 0 and su == 0):
             t[key] = {"status": "n/a", "text": "none in either backend" if lt == 0 else "no point"}
             continue
+        r = (lt + 1.0) / (su + 1.0)  # add-one: 1 against 0 is not an infinite ratio
         off = MAGNITUDE_BAND[0] / r if r < MAGNITUDE_BAND[0] else r / MAGNITUDE_BAND[1] if r > MAGNITUDE_BAND[1] else 1.0
         t[key] = {"status": "met" if off == 1.0 else "missed",
-                  "text": f"{lt:.0f} / {su:.0f} = {_f(r)}" + ("" if off == 1.0 else f" ({off:.1f}x beyond the band)")}
+                  "text": f"{lt:.0f} / {su:.0f}" + ("" if off == 1.0 else f" ({off:.1f}x beyond the band)")}
     return t
 
 
@@ -282,10 +289,12 @@ def _network_table(per, pooled, complete) -> list[str]:
          "Light/SUMO. W = waiting per passage, geometric mean of the points' ratios (range); the counts are ratios of "
          "the sums over the points (light / SUMO); conflicts at the controlled intersections and hard collisions by "
          "the shared definition, summed over the points (light / SUMO). Spearman and Kendall of waiting over the "
-         f"points (n/a under {MIN_CORRELATION_POINTS}); Pearson of per-intersection waiting, pooled over the points.", "",
+         f"points, and Pearson of per-intersection waiting pooled over the points (each n/a under {MIN_CORRELATION_POINTS} "
+         "values). Light faster: SUMO's seconds in the run loop over the light engine's, summed over the points "
+         "(timings on a shared machine are noisy; `narl bench` measures speed).", "",
          "| network | points | W ratio (range) | passages | arrivals | TTS | ins. queue L / S | conflicts L / S "
-         "| collisions L / S | Spearman | Kendall | SUMO-ordered pairs alike | Pearson per int. |",
-         "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+         "| collisions L / S | Spearman | Kendall | SUMO-ordered pairs alike | Pearson per int. (values) "
+         "| light faster |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for st in [*per, pooled]:
         s = st["sums"]
         lo, hi = st["waiting_range"]
@@ -299,7 +308,8 @@ def _network_table(per, pooled, complete) -> list[str]:
                  f"| {_f(st['spearman'], '{:.3f}') if st['n'] >= MIN_CORRELATION_POINTS else 'n/a'} "
                  f"| {_f(st['kendall'], '{:.3f}') if st['n'] >= MIN_CORRELATION_POINTS else 'n/a'} "
                  f"| {sum(p['alike'] for p in ordered)} of {len(ordered)} "
-                 f"| {_f(st['pearson_per_intersection'], '{:.3f}')} |")
+                 f"| {_f(st['pearson_per_intersection'], '{:.3f}') if st['pearson_n'] >= MIN_CORRELATION_POINTS else 'n/a'} "
+                 f"({st['pearson_n']}) | {_f(1 / s['wall_s'][2] if s['wall_s'][2] else math.nan, '{:.1f}')}x |")
     L += ["", "Per point (means over seeds): W light / SUMO (s), passages, arrivals, conflicts and collisions light / SUMO.",
           "", "| network | controller | scale | W light | W SUMO | W ratio | passages L / S | arrivals L / S "
           "| TTS L / S | ins. q L / S | conflicts L / S | collisions L / S |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -370,10 +380,10 @@ def plot_networks(per: list[dict], path: Path, note: str | None = None) -> Path:
     fig.supylabel("light: waiting per passage (s)", fontsize=9)
     handles, labels = axes.flat[0].get_legend_handles_labels()
     if handles:
-        fig.legend(handles, labels, loc="upper right", fontsize=7)
+        fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8, bbox_to_anchor=(0.5, 0.0))
     if note:
         fig.suptitle(note, color="red")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
     return save_png(fig, path, dpi=100)
 
 
@@ -400,6 +410,6 @@ def plot_summary(per: list[dict], path: Path, note: str | None = None) -> Path:
     ax.set_xlabel("light / SUMO (log scale; zero or infinite ratios are not drawn)")
     ax.set_title("light vs SUMO per network" + (f"\n{note}" if note else ""), color="red" if note else "black")
     ax.grid(alpha=0.3, axis="x")
-    ax.legend(fontsize=7, loc="best")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
     return save_png(fig, path, dpi=110)
