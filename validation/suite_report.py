@@ -78,7 +78,7 @@ def _point_table(agg: dict, network: str) -> list[dict]:
 def _sum_ratio(points: list[dict], key: str) -> tuple[float, float, float]:
     lt = float(np.nansum([p["light"][key] for p in points])) if points else math.nan
     su = float(np.nansum([p["sumo"][key] for p in points])) if points else math.nan
-    return lt, su, (lt / su if su else (1.0 if lt == 0 else math.inf)) if points else math.nan
+    return lt, su, (lt / su if su else (math.nan if lt == 0 else math.inf)) if points else math.nan  # 0 / 0: no ratio
 
 
 def _ratios(points: list[dict], key: str) -> np.ndarray:
@@ -380,10 +380,10 @@ def plot_networks(per: list[dict], path: Path, note: str | None = None) -> Path:
     fig.supylabel("light: waiting per passage (s)", fontsize=9)
     handles, labels = axes.flat[0].get_legend_handles_labels()
     if handles:
-        fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8, bbox_to_anchor=(0.5, 0.0))
+        fig.legend(handles, labels, loc="upper center", ncol=len(labels), fontsize=8, bbox_to_anchor=(0.5, 1.0))
     if note:
-        fig.suptitle(note, color="red")
-    fig.tight_layout(rect=(0, 0.05, 1, 1))
+        fig.text(0.01, 0.99, note, color="red", va="top", fontsize=9)
+    fig.tight_layout(rect=(0, 0, 1, 0.95))
     return save_png(fig, path, dpi=100)
 
 
@@ -404,6 +404,10 @@ def plot_summary(per: list[dict], path: Path, note: str | None = None) -> Path:
     ax.axvspan(*WAITING_BAND, color="green", alpha=0.12, label="±25 %")
     ax.axvline(1.0, color="k", lw=0.8)
     ax.set_xscale("log")
+    from matplotlib.ticker import FuncFormatter
+
+    ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+    ax.xaxis.set_minor_formatter(FuncFormatter(lambda v, _: f"{v:g}" if v in (0.5, 0.75, 1.25, 2, 5) else ""))
     ax.set_yticks(ys)
     ax.set_yticklabels([st["network"] for st in per], fontsize=8)
     ax.invert_yaxis()
