@@ -48,7 +48,7 @@ def test_suite_quick_end_to_end_through_the_cli_then_resume(tmp_path):
 def _point(net, controller, scale, lw, sw, lp=100.0, sp=100.0, lc=0.0, sc=0.0):
     def side(w, p, c):
         return {"mean_waiting": w, "passages": p, "arrived": p, "total_time_spent_h": 1.0, "insertion_queue": 0.0,
-                "conflicts_controlled": c, "collisions": 0.0}
+                "conflicts_controlled": c, "collisions": 0.0, "wall_s": 1.0}
     return {"network": net, "controller": controller, "scale": scale, "light": side(lw, lp, lc), "sumo": side(sw, sp, sc)}
 
 
