@@ -126,6 +126,16 @@ def test_unknown_network_and_bad_executor_are_clear_errors(tmp_path):
     assert not (tmp_path / "s").exists()
 
 
+def test_ray_not_installed_is_an_error_naming_the_extra(tmp_path, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "ray", None)  # unimportable
+    res = CliRunner().invoke(app, ["validate", "--suite", "--quick", "--executor", "ray", "--out-dir", str(tmp_path / "s")])
+    assert res.exit_code == 2
+    assert 'needs ray, which is not installed: pip install "narl_highway[ray]"' in " ".join(res.output.split())
+    assert not (tmp_path / "s").exists()
+
+
 def _metrics(rows):
     keep = ("scenario", "controller", "scale", "seed", "backend", "status", *METRIC_COLUMNS,
             "per_intersection_waiting", "per_intersection_passages")

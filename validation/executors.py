@@ -37,7 +37,7 @@ def check_executor(executor: str, address: str | None = None) -> None:
     if executor == "ray":
         from narl_highway.extras import require
 
-        require("ray", "ray", "narl validate --executor ray")
+        require("ray", "narl validate --executor ray")
 
 
 def execute(fn: Callable[..., Any], list_of_kwargs: Sequence[Mapping[str, Any]], labels: Sequence[str], *,
