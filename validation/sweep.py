@@ -319,7 +319,7 @@ def run_jobs(jobs: Sequence[tuple[ValidateArgs, tuple]], rows: list[dict], csv_p
                 for i, res in execute(runner, [_point_kwargs(a, *p) for a, p in sumo], labels, executor=executor,
                                       workers=int(a0.workers), timeout=a0.timeout, address=address):
                     a, p = sumo[i]
-                    bar.set_postfix_str(labels[i])
+                    bar.set_postfix_str(f"done: {labels[i]}")
                     if res.ok:
                         record(a, p, res.value, "", wall_total=res.wall_s)
                     else:
