@@ -68,7 +68,8 @@ def test_targets_met_missed_by_how_much_and_na():
     # a Spearman over 2 points (always +-1) is never a target met
     assert t["spearman"]["status"] == "n/a" and "2 points" in t["spearman"]["text"]
     assert t["pairs"]["status"] == "n/a"
-    assert t["conflicts"]["status"] == "missed" and t["conflicts"]["text"] == "2 / 300 (10.0x beyond the band)"
+    assert t["conflicts"]["status"] == "missed"
+    assert t["conflicts"]["text"] == "HV-Unsignalized 2 / 300 (10.0x beyond the band; all 2 / 300)"
     assert t["collisions"]["status"] == "n/a"  # none in either backend
     pts[0]["light"]["collisions"] = 1.0  # 1 against 0: the same order of magnitude (add-one)
     assert sr.evaluate_targets(_stats(pts))["collisions"] == {"status": "met", "text": "1 / 0"}

@@ -57,7 +57,8 @@ TARGETS = {
     "rv_waiting": "FCFS and always-Go waiting per passage within ±25 % of SUMO (every point)",
     "spearman": f"Spearman of waiting over the points >= {SPEARMAN_SUITE_TARGET:g}",
     "pairs": "every controller pair that SUMO orders (95 % paired interval) is ordered alike by the light engine",
-    "conflicts": "conflicts within an order of magnitude of SUMO ((light + 1) / (SUMO + 1) in 0.1-10, summed over the points)",
+    "conflicts": "conflicts within an order of magnitude of SUMO for every controller ((light + 1) / (SUMO + 1) in "
+                 "0.1-10, its points summed)",
     "collisions": "collisions within an order of magnitude of SUMO (the same test)",
 }
 _COUNTS = (("passages", "passages"), ("arrived", "arrivals"), ("total_time_spent_h", "total time spent"),
@@ -180,6 +181,28 @@ def _worst(pts: list[dict], key: str, band) -> dict:
     return {"status": "met" if off == 0 else "missed", "text": text, "by": off}
 
 
+def _magnitude(pts: list[dict], col: str) -> dict:
+    """The order-of-magnitude test per controller (its points summed): the worst one decides,
+    so that the RV controllers' many conflicts do not hide the HV-only ones' few."""
+    by: dict[str, list[float]] = {}
+    for p in pts:
+        acc = by.setdefault(p["controller"], [0.0, 0.0])
+        acc[0] += float(np.nan_to_num(p["light"][col]))
+        acc[1] += float(np.nan_to_num(p["sumo"][col]))
+    if not by or all(v == [0.0, 0.0] for v in by.values()):
+        return {"status": "n/a", "text": "none in either backend" if by else "no point"}
+
+    def off(v):  # add-one: 1 against 0 is not an infinite ratio
+        r = (v[0] + 1.0) / (v[1] + 1.0)
+        return MAGNITUDE_BAND[0] / r if r < MAGNITUDE_BAND[0] else r / MAGNITUDE_BAND[1] if r > MAGNITUDE_BAND[1] else 1.0
+
+    m, v = max(by.items(), key=lambda kv: off(kv[1]))
+    tot = f"{sum(x[0] for x in by.values()):.0f} / {sum(x[1] for x in by.values()):.0f}"
+    if off(v) == 1.0:
+        return {"status": "met", "text": tot}
+    return {"status": "missed", "text": f"{_label_m(m)} {v[0]:.0f} / {v[1]:.0f} ({off(v):.1f}x beyond the band; all {tot})"}
+
+
 def evaluate_targets(st: dict) -> dict:
     """Each of :data:`TARGETS` for one network's (or the pool's) statistics:
     ``{"status": "met" | "missed" | "n/a", "text": measured / by how much / why}``."""
@@ -205,14 +228,7 @@ def evaluate_targets(st: dict) -> dict:
                       "text": f"{len(ordered) - len(bad)} of {len(ordered)} alike"
                       + ("" if not bad else "; not: " + ", ".join(f"{_label_m(p['a'])}/{_label_m(p['b'])}" for p in bad[:4]))}
     for key, col in (("conflicts", "conflicts_controlled"), ("collisions", "collisions")):
-        lt, su, r = st["sums"][col]
-        if not (math.isfinite(lt) and math.isfinite(su)) or (lt == 0 and su == 0):
-            t[key] = {"status": "n/a", "text": "none in either backend" if lt == 0 else "no point"}
-            continue
-        r = (lt + 1.0) / (su + 1.0)  # add-one: 1 against 0 is not an infinite ratio
-        off = MAGNITUDE_BAND[0] / r if r < MAGNITUDE_BAND[0] else r / MAGNITUDE_BAND[1] if r > MAGNITUDE_BAND[1] else 1.0
-        t[key] = {"status": "met" if off == 1.0 else "missed",
-                  "text": f"{lt:.0f} / {su:.0f}" + ("" if off == 1.0 else f" ({off:.1f}x beyond the band)")}
+        t[key] = _magnitude(pts, col)
     return t
 
 
