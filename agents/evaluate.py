@@ -12,6 +12,12 @@ atomically), so an interrupted evaluation resumes where it stopped. ``settings.j
 beside it records what the results depend on (scenario, duration, window, RV rate,
 demand scale, the checkpoints' sha256, the engine's junction-rule revision): resuming
 with other settings is an error naming them, never a table mixing two runs.
+
+Below the table, "paired differences": every method against each baseline run
+(HV-Signalized, HV-Unsignalized, FCFS, always-Go), per seed, with a 95 % Student-t
+interval of the mean difference and ties named (:mod:`narl_highway.agents.paired`;
+also ``paired_<backend>.csv``). Orderings need ``--runs 10`` or more: the table says so
+when there are fewer.
 """
 from __future__ import annotations
 
@@ -24,9 +30,11 @@ import numpy as np
 from ..fileio import atomic_write_csv, atomic_write_text
 from ..plots import pyplot, save_png
 from ..results_folder import check_settings, checkpoint_digests, read_results_csv
+from .paired import comparison_pairs, paired_csv_rows, paired_table
 
 BASELINES = ("hv_signalized", "hv_unsignalized")
 RULES = ("fcfs", "always_go")
+COMPARED_BASELINES = (*BASELINES, *RULES)  # the paired table: every method against each of these
 POLICY_METHODS = {"local_rl": "local", "narl": "narl"}
 LABELS = {"hv_signalized": "HV-Signalized", "hv_unsignalized": "HV-Unsignalized", "fcfs": "FCFS (60% RV)",
           "always_go": "Always-Go (60% RV)", "local_rl": "Local-RL", "narl": "NARL"}
@@ -200,8 +208,10 @@ def evaluate(args: EvalArgs, progress: bool = True) -> dict:
         rows.append(run_one(args, method, seed))
         write_rows(csv_path, rows)  # after every run: an interruption loses at most the current one
     rows = [r for r in rows if r["backend"] == args.backend and r["method"] in args.methods and int(r["seed"]) in seeds]
-    table = results_table(rows, args)
+    table = results_table(rows, args) + "\n" + paired_section(rows, args)
     atomic_write_text(out / f"results_{args.backend}.md", table)
+    atomic_write_csv(out / f"paired_{args.backend}.csv", ("a", "b", "metric", "n", "mean", "low", "high", "tie"),
+                     paired_csv_rows(rows, comparison_pairs(list(args.methods), COMPARED_BASELINES)))
     plot_per_intersection(rows, out / f"per_intersection_{args.backend}.png")
     plot_rv_distribution(rows, out / f"rv_distribution_{args.backend}.png")
     return {"table": table, "csv": str(csv_path), "out_dir": str(out)}
@@ -257,6 +267,14 @@ def results_table(rows: list[dict], args: EvalArgs) -> str:
     lines += ["", "Fair accounting: a method whose waiting is lower but with fewer passages or arrivals, a longer "
               "insertion queue or more total time spent has let fewer vehicles through; it is not an improvement."]
     return "\n".join(lines) + "\n"
+
+
+def paired_section(rows: list[dict], args: EvalArgs) -> str:
+    """The "paired differences" table: every method against each baseline run
+    (:mod:`narl_highway.agents.paired`)."""
+    methods = [m for m in args.methods if any(r["method"] == m for r in rows)]
+    pairs = comparison_pairs(methods, COMPARED_BASELINES)
+    return paired_table(rows, pairs, LABELS) if pairs else ""
 
 
 def _per_int(rows, method, key):
