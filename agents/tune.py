@@ -50,6 +50,8 @@ def parse_grid(text: str) -> list[dict]:
 
 
 def _value(text: str):
+    if text.lower() in ("true", "false"):
+        return text.lower() == "true"
     for kind in (int, float):
         try:
             return kind(text)
@@ -59,7 +61,12 @@ def _value(text: str):
 
 
 def variant_label(base: str, kwargs: dict) -> str:
-    return base + "".join(f"_{k}{v:g}" if isinstance(v, (int, float)) else f"_{v}" for k, v in kwargs.items())
+    def part(k, v):
+        if isinstance(v, bool):
+            return f"_{k}" if v else f"_no{k}"
+        return f"_{k}{v:g}" if isinstance(v, (int, float)) else f"_{v}"
+
+    return base + "".join(part(k, v) for k, v in kwargs.items())
 
 
 def variants(spec: str, grid: list[dict], base: str) -> dict[str, Resolved]:

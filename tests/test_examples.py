@@ -26,7 +26,7 @@ def test_example_runs_on_a_small_grid(script):
 
 #: each example's controller, as ``--controller FILE:NAME`` takes it
 CONTROLLERS = {"longest_wait_first.py": "longest_wait_first", "max_pressure.py": "MaxPressure",
-               "platoon.py": "Platoon"}
+               "platoon.py": "Platoon", "gap_reservation.py": "GapReservation"}
 
 
 def test_every_example_names_its_controller():

@@ -61,6 +61,8 @@ def test_parse_grid_and_labels():
     assert parse_grid("threshold=10,20;default=go") == [{"threshold": 10, "default": "go"},
                                                         {"threshold": 20, "default": "go"}]
     assert parse_grid("") == [{}]
+    assert parse_grid("safe=true,False") == [{"safe": True}, {"safe": False}]
+    assert variant_label("p", {"max_green": 20, "safe": True}) == "p_max_green20_safe"
     assert variant_label("gap", {"threshold": 12.5, "default": "rules"}) == "gap_threshold12.5_rules"
     with pytest.raises(ValueError, match="NAME=V1"):
         parse_grid("threshold")
