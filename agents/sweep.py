@@ -23,7 +23,7 @@ import numpy as np
 from ..engine.config import DEFAULT_CONTROL_ZONE_LENGTH
 from ..fileio import atomic_write_csv, atomic_write_text
 from ..plots import pyplot, save_png
-from ..results_folder import check_settings, read_results_csv
+from ..results_folder import ENGINE_REVISION, check_settings, read_results_csv
 from .evaluate import COLUMNS, LABELS, EvalArgs, method_controller, parse_methods, plugin_digests
 from .paired import by_seed, paired_difference
 
@@ -72,7 +72,24 @@ def _parse(r: dict) -> None:
         r[k] = float(r[k])
 
 
-def sweep(args: EvalArgs, rv_rates, zones, reference: str = "hv_signalized", progress: bool = True) -> dict:
+def read_included(folder: str | Path, settings: dict) -> list[dict]:
+    """The rows of another sweep folder made with the same settings (a sweep split over
+    processes, one folder each, reported together)."""
+    import json
+
+    folder = Path(folder)
+    path = folder / "settings.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"--include {folder}: no settings.json there (not a sweep folder)")
+    theirs = json.loads(path.read_text())
+    diff = [k for k in settings if k != "checkpoints" and theirs.get(k) != settings[k]]
+    if diff:
+        raise ValueError(f"--include {folder} was made with other settings ({', '.join(diff)})")
+    return read_results_csv(folder / "results.csv", (*KEYS, *COLUMNS), _parse)
+
+
+def sweep(args: EvalArgs, rv_rates, zones, reference: str = "hv_signalized", progress: bool = True,
+          include=()) -> dict:
     from tqdm import tqdm
 
     args.validate()
@@ -87,8 +104,10 @@ def sweep(args: EvalArgs, rv_rates, zones, reference: str = "hv_signalized", pro
     out = Path(args.out_dir)
     csv_path = out / "results.csv"
     # rv_rate and zone are per row: one folder takes more of them later (resumable)
-    check_settings(out, {"scenario": args.scenario, "duration": args.duration, "measure_last": args.measure_last,
-                         "demand_scale": args.demand_scale, "checkpoints": plugin_digests(args)})
+    settings = {"scenario": args.scenario, "duration": args.duration, "measure_last": args.measure_last,
+                "demand_scale": args.demand_scale, "checkpoints": plugin_digests(args)}
+    others = [r for f in include for r in read_included(f, {**settings, "engine_revision": ENGINE_REVISION})]
+    check_settings(out, settings)
     rows = read_results_csv(csv_path, (*KEYS, *COLUMNS), _parse)
     done = {tuple(r[k] for k in KEYS) for r in rows}
     todo = [p for p in points(args, rv_rates, zones) if (p[0], p[3], args.backend, p[1], p[2]) not in done]
@@ -97,6 +116,9 @@ def sweep(args: EvalArgs, rv_rates, zones, reference: str = "hv_signalized", pro
         rows.append(run_point(args, method, rate, zone, seed))
         atomic_write_csv(csv_path, fields, ([r[k] for k in fields] for r in rows))
     wanted = set(points(args, rv_rates, zones))
+    have = {tuple(r[k] for k in KEYS) for r in rows}
+    rows = rows + [r for r in others if tuple(r[k] for k in KEYS) not in have]
+    wanted |= {(r["method"], r["rv_rate"], r["zone"], r["seed"]) for r in others}
     rows = [r for r in rows if r["backend"] == args.backend and (r["method"], r["rv_rate"], r["zone"], r["seed"]) in wanted]
     table = sweep_table(rows, args, reference)
     atomic_write_text(out / f"sweep_{args.backend}.md", table)
@@ -172,13 +194,16 @@ def main(argv=None) -> int:
     p.add_argument("--measure-last", type=float, default=1000.0)
     p.add_argument("--demand-scale", type=float, default=1.0)
     p.add_argument("--out-dir", default="runs/sweep")
+    p.add_argument("--include", action="append", default=[],
+                   help="another sweep folder (same settings) whose rows join the table and plot; repeatable")
     a = p.parse_args(argv)
     try:
         methods, plugins = parse_methods(a.methods)
         args = EvalArgs(scenario=a.scenario, backend=a.backend, methods=methods, plugins=plugins, runs=a.runs,
                         first_seed=a.first_seed, duration=a.duration, measure_last=a.measure_last,
                         demand_scale=a.demand_scale, out_dir=a.out_dir)
-        r = sweep(args, _floats(a.rv_rates, "rv-rates"), _floats(a.zone_lengths, "zone-lengths"), a.reference)
+        r = sweep(args, _floats(a.rv_rates, "rv-rates"), _floats(a.zone_lengths, "zone-lengths"), a.reference,
+                  include=a.include)
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

@@ -77,3 +77,15 @@ def test_tune_runs_every_variant_beside_the_baselines(tmp_path):
     with pytest.raises(ValueError, match="unexpected keyword|threshol"):
         tune("grid-1x1", GAP, parse_grid("threshol=5"), ["always_go"], range(100, 101), str(tmp_path / "u"),
              duration=120.0, measure_last=80.0, base="gap", progress=False)
+
+
+def test_a_sweep_split_over_folders_is_reported_together(tmp_path):
+    a = sweep(_args(tmp_path, methods=("hv_signalized", "always_go"), runs=1, out_dir=str(tmp_path / "a")), [0.5],
+              [30.0], progress=False)
+    b = sweep(_args(tmp_path, methods=("hv_signalized", "always_go"), runs=1, out_dir=str(tmp_path / "b")), [1.0],
+              [30.0], progress=False, include=[str(tmp_path / "a")])
+    assert "| 50% | 30 |" in b["table"] and "| 100% | 30 |" in b["table"]
+    assert b["table"].count("HV-Signalized |") == 1  # the reference run both made is one row
+    with pytest.raises(ValueError, match="other settings"):
+        sweep(_args(tmp_path, methods=("always_go",), runs=1, duration=100.0, out_dir=str(tmp_path / "c")),
+              [1.0], [30.0], reference="always_go", progress=False, include=[str(tmp_path / "a")])
