@@ -114,9 +114,9 @@ def tune(scenario: str, spec: str, grid: list[dict], baselines: list[str], seeds
         rows.append({"method": m, "seed": s, "backend": backend, "zone": float(zone),
                      **{k: float(summary[k]) for k in COLUMNS}})
         atomic_write_csv(csv_path, FIELDS, ([r[k] for k in FIELDS] for r in rows))
-    rows = [r for r in rows if r["method"] in methods and r["seed"] in seeds and r["backend"] == backend
-            and r["zone"] == float(zone)]
-    names = list(methods)
+    # every variant tuned in this folder before (another grid, another plug-in) joins the table and frontier
+    rows = [r for r in rows if r["seed"] in seeds and r["backend"] == backend and r["zone"] == float(zone)]
+    names = list(methods) + sorted({r["method"] for r in rows} - set(methods))
     text = (f"Scenario `{scenario}`, backend `{backend}`, seeds {seeds.start}-{seeds.stop - 1}, zone {zone:g} m, "
             f"RV share {rv_rate:.0%}; mean per run.\n\n" + means_table(rows, names) + "\n"
             + paired_table(rows, comparison_pairs(names, tuple(baselines)), LABELS))
@@ -156,7 +156,7 @@ def plot_frontier(rows: list[dict], names: list[str], baselines: list[str], path
         ax.set_xlabel(label)
         ax.set_ylabel("mean waiting per passage (s)")
         ax.grid(alpha=0.3)
-    fig.suptitle(title + ": lower left (waiting vs collisions) and lower right (waiting vs passages) are better")
+    fig.suptitle(title + ": better is lower and to the right (passages), lower and to the left (collisions)")
     save_png(fig, path, dpi=110)
 
 
