@@ -127,6 +127,11 @@ def sweep(args: EvalArgs, rv_rates, zones, reference: str = "hv_signalized", pro
     return {"table": table, "csv": str(csv_path), "plot": str(plot)}
 
 
+def _label(method: str) -> str:
+    """The table label without the evaluate table's fixed RV share (it varies here)."""
+    return LABELS.get(method, method).replace(" (60% RV)", "")
+
+
 def _groups(rows):
     return sorted({(r["method"], r["rv_rate"], r["zone"]) for r in rows},
                   key=lambda g: (g[2], list(LABELS).index(g[0]) if g[0] in LABELS else len(LABELS), g[0], g[1]))
@@ -136,14 +141,14 @@ def sweep_table(rows: list[dict], args: EvalArgs, reference: str) -> str:
     n_seeds = len({r["seed"] for r in rows})
     lines = [f"Scenario `{args.scenario}`, backend `{args.backend}`, seeds {args.first_seed}-"
              f"{args.first_seed + args.runs - 1} ({n_seeds} with results) x {args.duration:g} s, waiting over the last "
-             f"{args.measure_last:g} s; mean per run. `vs ref` is the method − {LABELS.get(reference, reference)} "
+             f"{args.measure_last:g} s; mean per run. `vs ref` is the method − {_label(reference)} "
              "(same seeds, same zone length) paired by seed: mean [95 % Student-t interval], tie where it holds 0.", "",
              "| method | RV share | zone m | " + " | ".join(lbl for _, lbl, _ in SHOWN)
              + " | waiting vs ref | passages vs ref |", "|---|---|---|" + "---|" * (len(SHOWN) + 2)]
     for m, rate, zone in _groups(rows):
         mine = [r for r in rows if (r["method"], r["rv_rate"], r["zone"]) == (m, rate, zone)]
         ref = [r for r in rows if r["method"] == reference and r["zone"] == zone]
-        cells = [LABELS.get(m, m), f"{rate:.0%}", f"{zone:g}"]
+        cells = [_label(m), f"{rate:.0%}", f"{zone:g}"]
         cells += [fmt.format(np.mean([r[k] for r in mine])) for k, _, fmt in SHOWN]
         for k, fmt in (("mean_waiting", "{:+.2f}"), ("passages", "{:+.0f}")):
             cells.append("" if m == reference else paired_difference(by_seed(mine, m, k), by_seed(ref, reference, k))
@@ -165,7 +170,7 @@ def plot_sweep(rows: list[dict], args: EvalArgs, reference: str, path: Path) -> 
             rates = sorted({r["rv_rate"] for r in mine})
             mean = [np.mean([r[key] for r in mine if r["rv_rate"] == x]) for x in rates]
             sd = [np.std([r[key] for r in mine if r["rv_rate"] == x]) for x in rates]
-            name = LABELS.get(m, m) + ("" if len({r["zone"] for r in rows}) == 1 else f", {zone:g} m")
+            name = _label(m) + ("" if len({r["zone"] for r in rows}) == 1 else f", {zone:g} m")
             if rates == [0.0]:  # an HV baseline: no RVs, the same at every share
                 style = "-" if m == reference else ":"
                 ax.axhline(mean[0], color="k" if m == reference else "grey", ls=style, label=name)

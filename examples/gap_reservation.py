@@ -28,7 +28,7 @@ from narl_highway.semantics import GO, STOP
 
 class GapReservation:
     name = "gap_reservation"
-    #: tuned on dev seeds 100-109, Colorado (docs/results.md, "Gap reservation")
+    #: the screening default (seed 100; docs/results.md, "Rule-based controllers against the signals")
     THRESHOLD = 20.0
 
     def __init__(self, threshold: float | None = None, default: str = "go", comfort_decel: float = 4.5):

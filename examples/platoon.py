@@ -83,7 +83,7 @@ class Platoon:
 
 class SafePlatoon(Platoon):
     """The platoon rule with the right-of-way guard (``safe=True``), as tuned on dev seeds
-    100-104 on Colorado (docs/results.md, "Safe platoon")."""
+    100-102 on Colorado (docs/results.md, "Rule-based controllers against the signals")."""
 
     name = "safe_platoon"
 
