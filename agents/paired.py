@@ -6,7 +6,7 @@ with a 95 % Student-t interval over them (``scipy.stats.t.interval``, n - 1 degr
 freedom, scale the standard error of the differences). A difference whose interval
 contains 0 is a **tie**: the seeds cannot order the two methods on that figure. Fewer
 than :data:`MIN_SEEDS` seeds are reported but flagged: three seeds could not order the
-methods of issue 21's table.
+methods of the results table.
 """
 from __future__ import annotations
 

@@ -3,7 +3,7 @@ to the RV's path; then the RV Stops to give it a gap.
 
 Without signals the HVs of a minor road wait for a gap in the major road's stream, and
 at rush hour none comes: the minor road starves, its queue spills back, and the network
-lets fewer vehicles through than under signals (issue 21). Signals cure that by cutting
+lets fewer vehicles through than under signals. Signals cure that by cutting
 the stream. Here the RVs do it only when needed: a vehicle (HV or RV) in a control zone is
 *starved* when it has waited ``threshold`` s or more; then every RV about to take a
 link that the starved vehicle's link must yield to (the net's right-of-way response

@@ -1,4 +1,4 @@
-"""Bad input gets a one-line ``error:`` naming the problem (issue 16, section 3): a mistyped
+"""Bad input gets a one-line ``error:`` naming the problem: a mistyped
 scenario.json, a run too big for memory, a checkpoint for no method, a damaged results
 folder, non-finite options, a duration that is not a whole number of steps, an empty
 demand, RV rates for HV baselines, and validate's count of the runs finished before."""

@@ -1,4 +1,4 @@
-"""The scenario suite (issue 18, section 2): the shipped real networks load, validate and run
+"""The scenario suite : the shipped real networks load, validate and run
 with the engine's invariants checked; a generated one builds and runs; `narl scenario list`
 lists them all."""
 from __future__ import annotations

@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-#: the batch sizes of issue 19's targets, per scenario
+#: the batch sizes of the benchmark's targets, per scenario
 DEFAULT_BATCH_SIZES = {"grid-2x2": (1, 16, 64), "colorado_springs": (1, 8, 16)}
 
 
