@@ -28,7 +28,8 @@ from .fileio import atomic_write_text
 #: 6: lane choice follows every connection (lanes that fork) and looks 300 m ahead.
 #: 7: two foe links with a major green at once do not hold each other (SUMO's G).
 #: 8: vehicles leaving a junction follow their merge leaders (no more overlaps on merges).
-ENGINE_REVISION = 8
+#: 9: a yielding vehicle's leave time uses SUMO's follow-speed leave speed; conflicts are timed.
+ENGINE_REVISION = 9
 
 
 def checkpoint_digests(checkpoints: Mapping[str, str]) -> dict[str, str]:

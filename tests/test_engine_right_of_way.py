@@ -180,3 +180,82 @@ def test_two_foe_streams_with_a_major_green_both_enter(tmp_path):
         np.testing.assert_array_equal(entered[1::2], entered[0::2] + lag)  # neither stream waits for the other
         assert s["mean_waiting"] == 0.0
         assert s["conflicts"] >= len(dep) // 2  # at least one per pair, counted by the shared definition
+
+
+def _prio_cross(tmp_path, arm: float):
+    from tests.nets import cross, single_route_demand
+    from narl_highway.scenario import Scenario
+
+    net = cross(tmp_path, tls=False, arm=arm)
+    routes = [["A1B1", "B1C1"], ["C1B1", "B1A1"], ["B0B1", "B1B2"], ["B2B1", "B1B0"]]
+    return Scenario.from_net(net, single_route_demand(routes, 0.05), controlled=["B1"], unsignalized_net=net, name="x")
+
+
+def _entries(sc, times, routes, **config):
+    from tests.nets import junction_entry_times
+
+    dep = Departures(time=np.array(times, float), route=np.array(routes, np.int32), is_rv=np.zeros(len(times), bool),
+                     routes=sc.demand.routes, route_ids=sc.demand.route_ids, duration=120.0)
+    eng = make_engine(sc, departures=dep, duration=120.0, junction_mode="priority", **config)
+    entered = junction_entry_times(eng)
+    s = eng.metrics.summary()
+    assert s["collisions"] == 0 and s["arrived"] == len(times)
+    return entered
+
+
+def test_a_yielding_vehicle_behind_a_slow_one_needs_a_longer_gap(tmp_path):
+    # SUMO's leave time (MSLink::getLeaveTime with adaptLeaveSpeed): a vehicle that will
+    # leave the junction behind a slow vehicle leaves slowly, so its window is longer.
+    # Two minor vehicles wait at the line of a priority stream with headway H: the first
+    # takes a gap; the second, right behind it, needs a longer one ('follow') than when
+    # it is assumed to accelerate freely ('free', the rule before engine revision 9)
+    sc = _prio_cross(tmp_path, 200.0)
+    later = []
+    for headway in (6.0, 7.0, 8.0, 10.0):
+        times, routes = [0.0, 0.0] + list(np.arange(10) * headway), [0, 0] + [2] * 10
+        free = _entries(sc, times, routes, leave_speed="free")
+        follow = _entries(sc, times, routes, leave_speed="follow")
+        assert follow[0] == free[0] and follow[1] >= free[1]
+        later.append(follow[1] > free[1])
+    assert later[0] and not later[-1]  # short gaps refused, long ones still taken
+    with pytest.raises(ValueError, match="leave_speed"):
+        make_engine(sc, duration=10.0, junction_mode="priority", leave_speed="slow")
+
+
+def test_a_starting_priority_foe_counts_by_its_accelerating_arrival(tmp_path):
+    # SUMO estimates a foe's arrival accelerating towards its desired speed, so a
+    # priority vehicle that has just started 40 m from its line (below 1 m/s, or with an
+    # arrival far off at its current speed) holds a minor vehicle that would otherwise go
+    sc = _prio_cross(tmp_path, 40.0)
+    current = _entries(sc, [0.0, 2.0], [0, 2], foe_arrival="current")
+    accelerating = _entries(sc, [0.0, 2.0], [0, 2], foe_arrival="accelerating")
+    assert current[0] < current[1]  # minor first, 2 s ahead of the priority vehicle
+    assert accelerating[0] > accelerating[1]  # it waits for it
+    with pytest.raises(ValueError, match="foe_arrival"):
+        make_engine(sc, duration=10.0, junction_mode="priority", foe_arrival="now")
+
+
+def _entry_conflict(foe_speed: float, timed: bool) -> bool:
+    """One vehicle enters link 0 at 3 m/s; a foe on link 1 has its rear 2 m short of the
+    crossing point (5 m along both links)."""
+    from narl_highway.engine.kernels import entry_conflicts
+
+    inf = np.inf
+    lane, pos = np.array([0, 1]), np.array([0.5, 8.0])
+    speed, length, accel = np.array([3.0, foe_speed]), np.array([5.0, 5.0]), np.array([2.6, 2.6])
+    i64 = lambda *a: np.array(a, np.int64)  # noqa: E731
+    out = entry_conflicts(i64(0), i64(0), np.zeros(1, bool), lane, pos, speed, length, np.zeros(2), i64(0, 1),
+                          i64(0, 1, 2), i64(0, 1), i64(0, 1, 2), i64(1, 0), np.array([5.0, 5.0]), np.array([5.0, 5.0]),
+                          np.array([inf, inf]), np.zeros(2, bool), 0.1, accel, timed)
+    return bool(out[0])
+
+
+def test_a_conflict_is_a_foe_still_at_the_crossing_when_the_vehicle_could_reach_it():
+    # SUMO lets a vehicle in while a foe inside is leaving the crossing point (its junction
+    # leader logic brakes it if needed): 96 % of SUMO's conflicts by occupancy alone were
+    # such entries on grid-2x2 (docs/fidelity.md). 'timed' counts a foe only if it cannot
+    # clear the point, at its speed, before the entering vehicle could reach it
+    assert _entry_conflict(10.0, timed=False)  # occupancy: the foe is short of clearing
+    assert not _entry_conflict(10.0, timed=True)  # it clears in 0.2 s; the vehicle needs 1.1 s
+    assert _entry_conflict(1.0, timed=True) and _entry_conflict(1.0, timed=False)  # 2 s: still there
+    assert _entry_conflict(0.0, timed=True)  # standing over the point

@@ -128,10 +128,11 @@ class Engine:
         # right of way's static tables and rule parameters (kernels.junction_blocked)
         self._junction_tables = JunctionTables(
             self._link_ctrl, self._wait_lane, self._link_wait, g.link_length, g.lane_link, g.lane_link_offset,
-            g.foe_ptr, g.foe_link, g.foe_yield, g.foe_cross_self, g.foe_cross_other)
+            g.foe_ptr, g.foe_link, g.foe_yield, g.foe_cross_self, g.foe_cross_other, g.lane_speed)
         self._junction_rules = JunctionRules(
             float(self.dt), float(c.gap_acceptance), float(c.approach_horizon), bool(c.keep_clear), self._rv_mode,
-            float(c.waiting_speed), c.yield_clearance == "link", float(c.time_to_impatience))
+            float(c.waiting_speed), c.yield_clearance == "link", float(c.time_to_impatience),
+            c.leave_speed == "follow", c.foe_arrival == "accelerating")
         self.metrics = MetricsRecorder(self)
         self.forced_now = np.zeros(0, np.int64)  # vehicles that made a forced commit in the last step
         self._requests = np.zeros(0, np.int64)
@@ -428,7 +429,8 @@ class Engine:
         link_sig = self._link_signals()
         mem_ptr, members = link_members(act, self.lane, g.lane_internal, g.lane_link, g.n_links)
         vehicles = VehicleState(self.lane, self.pos, self.speed, self.accel, self.decel, self.emergency, self.length,
-                                self.min_gap, self.is_rv, self.rv_cmd, self.committed, self.entered_go, self.stand_time)
+                                self.min_gap, self.is_rv, self.rv_cmd, self.committed, self.entered_go, self.stand_time,
+                                self.tau, self.delta, self.speed_factor)
         return junction_blocked(
             JunctionDecisions(veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exit_to),
             Approaches(app_veh, app_link, app_dist), link_sig, lane_rear, lane_rear_speed, mem_ptr, members, vehicles,
@@ -475,7 +477,8 @@ class Engine:
         mem_ptr, members = link_members(self.active, self.lane, g.lane_internal, g.lane_link, g.n_links)
         conflict = entry_conflicts(veh, link, rv_go & (ctrl >= 0), self.lane, self.pos, self.speed, self.length, g.lane_link_offset,
                                    g.lane_link, mem_ptr, members, g.foe_ptr, g.foe_link, g.foe_cross_self,
-                                   g.foe_cross_other, self._link_wait, self.entered_go, self.config.waiting_speed)
+                                   g.foe_cross_other, self._link_wait, self.entered_go, self.config.waiting_speed,
+                                   self.accel, self.config.conflict_timing == "timed")
         self.rv_conflict[veh] = conflict & self.is_rv[veh]
         self.entered_go[veh] = rv_go & (ctrl >= 0)
         self.metrics.record_conflicts(junction, conflict, rv_go & conflict)

@@ -565,6 +565,47 @@ def _time_to_cover(dist, v, accel):
     return (-v + np.sqrt(v * v + 2.0 * accel * dist)) / accel
 
 
+@njit(cache=True)
+def _leave_time(i, x, lk, end, whole, d_link, exit_to, lane, pos, speed, accel, decel, length, min_gap, tau, delta,
+                speed_factor, lane_speed, lane_link_offset, lane_rear, lane_rear_speed, mem_ptr, members, dt):
+    """s until vehicle ``x`` has left the first ``end`` m of link ``lk`` (its rear past
+    them), as SUMO's ``MSLink::getLeaveTime``: the time to reach the link, accelerating,
+    then the link part plus the vehicle's length at the mean of its arrival and leave
+    speeds, where the leave speed is lowered to the speed it could follow the vehicle
+    ahead with (``adaptLeaveSpeed``: IDM's next speed behind the nearest vehicle ahead on
+    the link or, when it decides for the whole link, the rearmost one on its exit lane).
+    So a vehicle that would leave behind a slow one needs a longer gap."""
+    v = speed[x]
+    a = accel[x]
+    to = exit_to[i]
+    vmax = max(lane_speed[to] * speed_factor[x], 0.1)
+    dl = max(d_link[i], 0.0)
+    t_arr = _time_to_cover(dl, v, a) if dl > 0.0 else 0.0
+    v_arr = min(np.sqrt(v * v + 2.0 * a * dl), max(vmax, v))
+    v_lv = min(np.sqrt(v_arr * v_arr + 2.0 * a * max(end + min(d_link[i], 0.0), 0.0)), max(vmax, v_arr))
+    # the nearest vehicle ahead, from this vehicle's front now (own position on the link: -d_link)
+    gap = np.inf
+    lead_v = 0.0
+    if whole and lane_rear[to] < np.inf:
+        gap = d_link[i] + end + lane_rear[to]
+        lead_v = lane_rear_speed[to]
+    for m in range(mem_ptr[lk], mem_ptr[lk + 1]):
+        o = members[m]
+        if o == x:
+            continue
+        rear = lane_link_offset[lane[o]] + pos[o] - length[o]
+        g = rear + d_link[i]
+        if g > -0.5 * length[o] and g < gap:  # ahead of this vehicle
+            gap = g
+            lead_v = speed[o]
+    if gap < np.inf:
+        s = max(gap, 1e-3)
+        s_star = min_gap[x] + max(0.0, v_lv * tau[x] + v_lv * (v_lv - lead_v) / (2.0 * np.sqrt(a * decel[x])))
+        acc = a * (1.0 - (v_lv / vmax) ** delta[x] - (s_star / s) ** 2)
+        v_lv = min(v_lv, max(v_lv + max(acc, -decel[x] * 10.0) * dt, 0.0))
+    return t_arr + (max(end + min(d_link[i], 0.0), 0.0) + length[x]) / max(0.5 * (v_arr + v_lv), 0.1)
+
+
 #: the decisions :func:`junction_blocked` makes, one row each: vehicle, link, the distance
 #: to the point it must halt at and to the link's start, the range of crossing points
 #: judged, decided at a wait point (else at a line), the lane it will leave onto
@@ -573,14 +614,14 @@ JunctionDecisions = namedtuple("JunctionDecisions", "veh link d_stop d_link cros
 Approaches = namedtuple("Approaches", "veh link dist")
 #: per-vehicle state that right of way reads (slot-indexed arrays of the engine)
 VehicleState = namedtuple("VehicleState", "lane pos speed accel decel emergency length min_gap is_rv rv_cmd committed "
-                                          "entered_go stand_time")
+                                          "entered_go stand_time tau delta speed_factor")
 #: static junction tables: per link its controlled intersection, wait lane and wait point
 #: and length; per lane its link and offset in it; the foe pairs (CSR by link)
 JunctionTables = namedtuple("JunctionTables", "link_ctrl wait_lane link_wait link_length lane_link lane_link_offset "
-                                              "foe_ptr foe_link foe_yield foe_cross_self foe_cross_other")
+                                              "foe_ptr foe_link foe_yield foe_cross_self foe_cross_other lane_speed")
 #: the rule parameters (EngineConfig), as numbers
 JunctionRules = namedtuple("JunctionRules", "dt gap_acceptance approach_horizon keep_clear rv_mode waiting_speed "
-                                            "clear_link time_to_impatience")
+                                            "clear_link time_to_impatience leave_follow foe_accelerating")
 
 
 @njit(cache=True)
@@ -624,10 +665,11 @@ def junction_blocked(decisions, approaches, link_sig, lane_rear, lane_rear_speed
     veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exit_to = decisions
     app_veh, app_link, app_dist = approaches
     (lane, pos, speed, accel, decel, emergency, length, min_gap, is_rv, rv_cmd, committed, entered_go,
-     stand_time) = vehicles
+     stand_time, tau, delta, speed_factor) = vehicles
     (link_ctrl, wait_lane, link_wait, link_length, lane_link, lane_link_offset, foe_ptr, foe_link, foe_yield,
-     foe_cross_self, foe_cross_other) = tables
-    dt, gap_acceptance, approach_horizon, keep_clear, rv_mode, waiting_speed, clear_link, time_to_impatience = rules
+     foe_cross_self, foe_cross_other, lane_speed) = tables
+    (dt, gap_acceptance, approach_horizon, keep_clear, rv_mode, waiting_speed, clear_link, time_to_impatience,
+     leave_follow, foe_accelerating) = rules
     n_links = foe_ptr.shape[0] - 1
     n = veh.shape[0]
     blocked = np.zeros(n, np.bool_)
@@ -648,6 +690,18 @@ def junction_blocked(decisions, approaches, link_sig, lane_rear, lane_rear_speed
         for j in range(app_link.shape[1]):
             lk = app_link[i, j]
             d = app_dist[i, j]
+            if foe_accelerating:
+                # SUMO's arrival estimate: accelerating towards its desired speed, so a slow
+                # or starting foe counts too,
+                # not a standing one (its queue or a Stop holds it; SUMO's request is off there)
+                if lk < 0 or d >= approach_horizon or v < waiting_speed:
+                    continue
+                vm = max(lane_speed[lane[a]] * speed_factor[a], v, 0.1)
+                d_acc = (vm * vm - v * v) / (2.0 * accel[a])
+                t = _time_to_cover(d, v, accel[a]) if d <= d_acc else (vm - v) / accel[a] + (d - d_acc) / vm
+                if t < link_eta[lk]:
+                    link_eta[lk] = t
+                continue
             if lk >= 0 and v > 1.0 and d < approach_horizon:
                 t = d / v
                 if t < link_eta[lk]:
@@ -684,7 +738,12 @@ def junction_blocked(decisions, approaches, link_sig, lane_rear, lane_rear_speed
         t_link = 0.0
         if clear_link:
             end = link_length[lk] if hi == np.inf else hi
-            t_link = _time_to_cover(max(d_link[i] + end, 0.0) + length[x], v, accel[x])
+            if leave_follow:
+                t_link = _leave_time(i, x, lk, end, hi == np.inf, d_link, exit_to, lane, pos, speed, accel, decel,
+                                     length, min_gap, tau, delta, speed_factor, lane_speed, lane_link_offset,
+                                     lane_rear, lane_rear_speed, mem_ptr, members, dt)
+            else:
+                t_link = _time_to_cover(max(d_link[i] + end, 0.0) + length[x], v, accel[x])
         for r in range(foe_ptr[lk], foe_ptr[lk + 1]):
             cs = foe_cross_self[r]
             if cs < cross_lo[i] or cs >= hi:
@@ -810,24 +869,39 @@ def junction_blocked(decisions, approaches, link_sig, lane_rear, lane_rear_speed
 
 @njit(cache=True)
 def entry_conflicts(veh, link, go, lane, pos, speed, length, lane_link_offset, lane_link, mem_ptr, members, foe_ptr,
-                    foe_link, foe_cross_self, foe_cross_other, link_wait, entered_go, waiting_speed):
+                    foe_link, foe_cross_self, foe_cross_other, link_wait, entered_go, waiting_speed, accel, timed):
     """For vehicles that just entered ``link``: is a vehicle on a foe link inside the
     junction and short of clearing the crossing point, and a threat there (moving, or
     already over the point)? A foe standing still before the crossing point (a left turn
     waiting inside the junction, as in SUMO) yields and is not a conflict; nor are the
     paths the entering vehicle crosses beyond its own wait point (``link_wait``, inf
     without one): it yields to those there, unless it enters on Go (``go``: an RV that
-    does not wait)."""
+    does not wait).
+
+    ``timed``: a foe counts only if it is still there when the entering vehicle could
+    first reach the crossing point (accelerating from its speed): the foe's time to clear
+    the point at its speed is not shorter. Entering behind a foe that is leaving the
+    crossing is what SUMO's junction does (it lets a vehicle in and has it brake for a
+    foe ahead inside); without the timing, nearly all of SUMO's conflicts are such entries
+    (docs/fidelity.md)."""
     out = np.zeros(veh.shape[0], np.bool_)
     for e in range(veh.shape[0]):
         lk = link[e]
+        x = veh[e]
         for r in range(foe_ptr[lk], foe_ptr[lk + 1]):
             if foe_cross_self[r] >= link_wait[lk] and not go[e]:
                 continue
             f = foe_link[r]
             for m in range(mem_ptr[f], mem_ptr[f + 1]):
-                if _threat(members[m], foe_cross_other[r], lane, pos, speed, length, lane_link_offset, lane_link,
+                o = members[m]
+                if _threat(o, foe_cross_other[r], lane, pos, speed, length, lane_link_offset, lane_link,
                            link_wait, entered_go, waiting_speed):
+                    if timed:
+                        d_clear = foe_cross_other[r] - (lane_link_offset[lane[o]] + pos[o] - length[o])
+                        d_reach = max(foe_cross_self[r] - (lane_link_offset[lane[x]] + pos[x]), 0.0)
+                        t_reach = _time_to_cover(d_reach, speed[x], accel[x])
+                        if speed[o] > 0.0 and d_clear / speed[o] < t_reach:
+                            continue
                     out[e] = True
                     break
             if out[e]:
