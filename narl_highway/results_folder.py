@@ -28,7 +28,7 @@ from .fileio import atomic_write_text
 #: 6: lane choice follows every connection (lanes that fork) and looks 300 m ahead.
 #: 7: two foe links with a major green at once do not hold each other (SUMO's G).
 #: 8: vehicles leaving a junction follow their merge leaders (no more overlaps on merges).
-#: 9: a yielding vehicle's leave time uses SUMO's follow-speed leave speed; conflicts are timed.
+#: 9: conflicts are timed (a foe counts only if still at the crossing when the vehicle could reach it).
 ENGINE_REVISION = 9
 
 
