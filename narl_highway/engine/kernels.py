@@ -691,9 +691,9 @@ def junction_blocked(decisions, approaches, link_sig, lane_rear, lane_rear_speed
             lk = app_link[i, j]
             d = app_dist[i, j]
             if foe_accelerating:
-                # SUMO's arrival estimate: accelerating towards its desired speed, so a slow
-                # or starting foe counts too,
-                # not a standing one (its queue or a Stop holds it; SUMO's request is off there)
+                # foe_arrival='accelerating' (an option, off): SUMO's arrival estimate,
+                # accelerating towards its desired speed, so a slow or starting foe counts;
+                # a standing one does not (its queue or a Stop holds it)
                 if lk < 0 or d >= approach_horizon or v < waiting_speed:
                     continue
                 vm = max(lane_speed[lane[a]] * speed_factor[a], v, 0.1)
