@@ -31,8 +31,6 @@ import math
 import queue as queue_mod
 from typing import Any
 
-import numpy as np
-
 
 class UpdateSchedule:
     def __init__(self, cfg) -> None:

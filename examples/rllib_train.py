@@ -70,7 +70,7 @@ def main(argv=None) -> dict:
     import ray
     from rich.console import Console
 
-    from narl_highway.cli import _metrics_table
+    from narl_highway.tables import metrics_table
 
     env_config = {"scenario": a.scenario, "duration": a.duration, "warmup": a.warmup}
     hidden = [int(h) for h in a.hidden.split(",") if h]
@@ -97,7 +97,7 @@ def main(argv=None) -> dict:
         algo.stop()
     finally:
         ray.shutdown()
-    Console().print(_metrics_table([("RLlib PPO", trained), ("always Go", always_go)],
+    Console().print(metrics_table([("RLlib PPO", trained), ("always Go", always_go)],
                                    f"{a.scenario}, {a.duration:.0f} s, seed {10_000 + a.seed}"))
     print(f"{a.scenario}: mean waiting {trained['mean_waiting']:.2f} s over {trained['passages']} passages "
           f"(always Go: {always_go['mean_waiting']:.2f} s over {always_go['passages']})")

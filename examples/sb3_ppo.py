@@ -43,7 +43,7 @@ def main(argv=None) -> dict:
     from rich.console import Console
     from stable_baselines3 import PPO
 
-    from narl_highway.cli import _metrics_table
+    from narl_highway.tables import metrics_table
 
     config = {"scenario": a.scenario, "duration": a.duration, "warmup": a.warmup, "seed": a.seed}
     hidden = [int(h) for h in a.hidden.split(",") if h]
@@ -53,7 +53,7 @@ def main(argv=None) -> dict:
     env = SingleAgentEnv(NarlEnv(config))
     seed = 10_000 + a.seed  # an episode the training did not see
     trained, always_go = evaluate(env, model, seed), evaluate(env, None, seed)
-    Console().print(_metrics_table([("SB3 PPO", trained), ("always Go", always_go)],
+    Console().print(metrics_table([("SB3 PPO", trained), ("always Go", always_go)],
                                    f"{a.scenario}, {a.duration:.0f} s, seed {seed}, {model.num_timesteps} steps trained"))
     print(f"{a.scenario}: mean waiting {trained['mean_waiting']:.2f} s over {trained['passages']} passages "
           f"(always Go: {always_go['mean_waiting']:.2f} s over {always_go['passages']})")

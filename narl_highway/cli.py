@@ -219,33 +219,6 @@ def scenario_plot(name: str = typer.Argument("colorado_springs"), out: Path = ty
 
 
 # ---------------------------------------------------------------------------------------
-_METRIC_ROWS = [
-    ("mean_waiting", "mean waiting per passage (s)", "{:.2f}"), ("queue_waiting", "queue waiting, Wang et al. (s)", "{:.1f}"),
-    ("passages", "passages in window", "{}"), ("departures", "departures", "{}"), ("inserted", "inserted", "{}"),
-    ("arrived", "arrived", "{}"), ("active", "still in network", "{}"), ("insertion_queue", "queued for insertion", "{}"),
-    ("total_time_spent_h", "total time spent (veh-h)", "{:.1f}"), ("mean_travel_time", "mean travel time (s)", "{:.1f}"),
-    ("conflicts_controlled", "conflicts (controlled)", "{}"), ("conflicts", "conflicts (all junctions)", "{}"),
-    ("collisions", "hard collisions", "{}"), ("forced_commits", "forced commits", "{}"),
-    ("merge_overlaps", "merge overlaps (0 expected)", "{}"),
-    ("max_rv_hold", "longest RV hold (s)", "{:.0f}"), ("rv_share_spread", "RV share spread (std)", "{:.3f}"),
-]
-
-
-def _metrics_table(rows: list[tuple[str, dict]], title: str) -> Table:
-    """Metrics as rows, runs as columns (reads well in an 80-column terminal)."""
-    t = Table(title=title)
-    t.add_column("metric")
-    for name, _ in rows:
-        t.add_column(name, justify="right")
-    for key, label, fmt in _METRIC_ROWS:
-        cells = []
-        for _, s in rows:
-            v = s[key]
-            cells.append("-" if isinstance(v, float) and math.isnan(v) else fmt.format(v))
-        t.add_row(label, *cells)
-    return t
-
-
 @app.command()
 def simulate(
     scenario: str = typer.Argument("colorado_springs"),
@@ -265,6 +238,7 @@ def simulate(
 
     from .controllers import run_episode
     from .engine.invariants import InvariantViolation
+    from .tables import metrics_table
     from .simulation import check_run_length
 
     _check_numbers(duration=duration, step_length=step_length, rv_rate=rv_rate, demand_scale=demand_scale, zone=zone,
@@ -291,7 +265,7 @@ def simulate(
     wall = ep.wall_s
     s = ep.metrics
     controller = res.name
-    console.print(_metrics_table([(controller, s)], f"{sc.name}: {duration:g} s, step {step_length:g} s, RV {rv:.0%}, "
+    console.print(metrics_table([(controller, s)], f"{sc.name}: {duration:g} s, step {step_length:g} s, RV {rv:.0%}, "
                                  f"window {s['window'][0]:g}-{s['window'][1]:g} s"))
     console.print(f"{s['vehicle_updates']:,} vehicle-updates in {wall:.2f} s = {s['vehicle_updates'] / wall:,.0f} /s")
 

@@ -25,7 +25,6 @@ waiting per point, 1:1 line) and ``summary.png`` (ratios per network).
 from __future__ import annotations
 
 import math
-import warnings
 from pathlib import Path
 from typing import Any, Sequence
 

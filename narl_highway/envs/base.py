@@ -91,6 +91,28 @@ from .rewards import NarlReward
 NO_ACTION = -1
 
 
+def advance_recording_entries(env, commands) -> None:
+    """One engine sub-step of ``env`` (the single env or the vector env: the same per-RV
+    bookkeeping arrays), then the junction entries of RVs whose open transition is at that
+    intersection are recorded (they close it, with R_conflict)."""
+    e = env.engine
+    if env._warm_ctrl is not None and env._rv_mode and e.time < env.config["warmup"]:
+        e.step(*env._warm_ctrl(e))
+    elif commands is not None:
+        e.step(*commands)
+    else:
+        e.step()
+    ent = e.last_entries
+    v = ent["vehicle"]
+    if len(v):
+        m = env._open[v] & ~env._entered[v] & (ent["intersection"] == env._open_inter[v])
+        if m.any():
+            vv = v[m]
+            env._entered[vv] = True
+            env._ent_conflict[vv] = ent["conflict"][m]
+            env._ent_forced[vv] = ent["forced"][m]
+
+
 class Transitions(NamedTuple):
     """Closed per-RV transitions of one env step (all arrays of length ``n``)."""
 
@@ -444,22 +466,7 @@ class NarlEnv(gym.Env):
         return steps
 
     def _substep(self, commands) -> None:
-        e = self.engine
-        if self._warm_ctrl is not None and self._rv_mode and e.time < self.config["warmup"]:
-            e.step(*self._warm_ctrl(e))
-        elif commands is not None:
-            e.step(*commands)
-        else:
-            e.step()
-        ent = e.last_entries
-        v = ent["vehicle"]
-        if len(v):
-            m = self._open[v] & ~self._entered[v] & (ent["intersection"] == self._open_inter[v])
-            if m.any():
-                vv = v[m]
-                self._entered[vv] = True
-                self._ent_conflict[vv] = ent["conflict"][m]
-                self._ent_forced[vv] = ent["forced"][m]
+        advance_recording_entries(self, commands)
         if self.render_mode == "rgb_array" and self.config["render"]["substep_frames"]:
             self._frames.append(self._render_frame())
 

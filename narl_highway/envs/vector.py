@@ -74,7 +74,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 
 from ..engine.batch import BatchEngine, tile_network
 from ..semantics import GO, STOP
-from .base import NarlEnv, Transitions
+from .base import NarlEnv, Transitions, advance_recording_entries
 from .config import ConfigError, merge_config, validate_config
 from .rewards import decision_components
 
@@ -261,22 +261,7 @@ class NarlVectorEnv(VectorEnv):
         return self.template._warm_ctrl
 
     def _substep(self, commands) -> None:
-        e = self.engine
-        if self._warm_ctrl is not None and self._rv_mode and e.time < self.config["warmup"]:
-            e.step(*self._warm_ctrl(e))
-        elif commands is not None:
-            e.step(*commands)
-        else:
-            e.step()
-        ent = e.last_entries
-        v = ent["vehicle"]
-        if len(v):
-            m = self._open[v] & ~self._entered[v] & (ent["intersection"] == self._open_inter[v])
-            if m.any():
-                vv = v[m]
-                self._entered[vv] = True
-                self._ent_conflict[vv] = ent["conflict"][m]
-                self._ent_forced[vv] = ent["forced"][m]
+        advance_recording_entries(self, commands)
 
     def _observe(self) -> np.ndarray:
         e = self.engine

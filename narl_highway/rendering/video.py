@@ -34,8 +34,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 from ..fileio import ordinary_mode
 
 DEFAULT_FPS = 10.0
