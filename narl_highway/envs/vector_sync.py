@@ -192,7 +192,7 @@ class SyncNarlVectorEnv(gym.vector.VectorEnv):
         return obs, info
 
     def close(self, **kwargs) -> None:
-        for env in self.envs:
+        for env in getattr(self, "envs", ()):  # () when __init__ failed before making them
             env.close()
 
 
