@@ -91,6 +91,24 @@ from .rewards import NarlReward
 NO_ACTION = -1
 
 
+def reset_open_transitions(env, n: int) -> None:
+    """The per-RV bookkeeping of open transitions for ``n`` vehicle slots, empty (the
+    single env and the vector env keep the same arrays; see "Per-RV transitions")."""
+    env._req_cache = (-1, None)
+    env._open = np.zeros(n, bool)
+    env._open_obs = np.zeros((n, env.obs_dim), np.float32)
+    env._open_action = np.zeros(n, np.int8)
+    env._open_rl = np.zeros(n)
+    env._open_rn = np.zeros(n)
+    env._open_time = np.zeros(n)
+    env._open_step = np.full(n, -1, np.int64)
+    env._open_inter = np.full(n, -1, np.int32)
+    env._open_passage = np.zeros(n, np.int32)
+    env._entered = np.zeros(n, bool)
+    env._ent_conflict = np.zeros(n, bool)
+    env._ent_forced = np.zeros(n, bool)
+
+
 def advance_recording_entries(env, commands) -> None:
     """One engine sub-step of ``env`` (the single env or the vector env: the same per-RV
     bookkeeping arrays), then the junction entries of RVs whose open transition is at that
@@ -328,20 +346,8 @@ class NarlEnv(gym.Env):
                                     self._engine_config, float(c["duration"]), self.episode_seed)
         n = len(departures)
         self._has_rvs = bool(self.engine.is_rv.any())  # without RVs there is nothing to skip to
-        self._req_cache = (-1, None)
-        self._open = np.zeros(n, bool)
-        self._open_obs = np.zeros((n, self.obs_dim), np.float32)
-        self._open_action = np.zeros(n, np.int8)
-        self._open_rl = np.zeros(n)
-        self._open_rn = np.zeros(n)
-        self._open_time = np.zeros(n)
-        self._open_step = np.full(n, -1, np.int64)
+        reset_open_transitions(self, n)
         self._open_slot = np.full(n, -1, np.int32)
-        self._open_inter = np.full(n, -1, np.int32)
-        self._open_passage = np.zeros(n, np.int32)
-        self._entered = np.zeros(n, bool)
-        self._ent_conflict = np.zeros(n, bool)
-        self._ent_forced = np.zeros(n, bool)
         self._slot_rv = np.full(self.max_rvs, -1, np.int64)
         self._n_slots = 0
         self._slot_rows: dict[str, np.ndarray] = {}

@@ -74,7 +74,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 
 from ..engine.batch import BatchEngine, tile_network
 from ..semantics import GO, STOP
-from .base import NarlEnv, Transitions, advance_recording_entries
+from .base import NarlEnv, Transitions, advance_recording_entries, reset_open_transitions
 from .config import ConfigError, merge_config, validate_config
 from .rewards import decision_components
 
@@ -165,21 +165,8 @@ class NarlVectorEnv(VectorEnv):
         e = self.engine = BatchEngine(self.network, list(departures), t._engine_config, float(c["duration"]))
         n = len(e.state)
         self._has_rvs = bool(e.is_rv.any())
-        self._req_cache = (-1, None)
-        self._open = np.zeros(n, bool)
-        self._open_obs = np.zeros((n, self.obs_dim), np.float32)
-        self._open_action = np.zeros(n, np.int8)
-        self._open_rl = np.zeros(n)
-        self._open_rn = np.zeros(n)
-        self._open_time = np.zeros(n)
-        self._open_step = np.full(n, -1, np.int64)
-        self._open_inter = np.full(n, -1, np.int32)
-        self._open_passage = np.zeros(n, np.int32)
-        self._entered = np.zeros(n, bool)
-        self._ent_conflict = np.zeros(n, bool)
-        self._ent_forced = np.zeros(n, bool)
+        reset_open_transitions(self, n)
         self._decision_step = 0
-        self._substeps_last = 0
         self._substeps_last = self._skip_idle()
 
     # ==================================================================================
