@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from narl_highway.engine.kernels import choose_lane, route_connection
+from narl_highway.engine.kernels import choose_lane, reach_table, route_connection
 from narl_highway.scenario import load_scenario
 from narl_highway.simulation import make_engine
 
@@ -28,9 +28,9 @@ def _route(graph, *edge_ids):
 
 
 def _choose(graph, edges, rear, lookahead=LOOKAHEAD):
+    slot_ptr, reach_tab = reach_table(np.array([0, len(edges)], np.int32), edges, graph, lookahead)
     ln, _ = choose_lane(0, 0, np.zeros(1, np.int32), np.array([len(edges)], np.int32), edges, graph.edge_lane_ptr,
-                        graph.edge_lanes, graph.lane_passenger, graph.conn_key, graph.conn_to_lane, graph.n_edges,
-                        rear, graph.lane_length, lookahead)
+                        graph.edge_lanes, graph.lane_passenger, rear, slot_ptr, reach_tab)
     return graph.lane_ids[ln]
 
 

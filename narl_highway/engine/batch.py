@@ -284,8 +284,7 @@ class BatchEngine(Engine):
         insert_vehicles(cand, self.time, self.config.depart_speed, self.state, self.lane, self.pos, self.speed, self.k,
                         self.insert_time, self.length, self.min_gap, self.speed_factor, self.route_base,
                         self.route_len, r.edges, g.edge_lane_ptr, g.edge_lanes, g.lane_passenger, g.lane_speed,
-                        g.conn_key, g.conn_to_lane, g.n_edges, self._lane_rear_space(), g.lane_length,
-                        self.config.strategic_lookahead, self._incoming_spare)
+                        self._lane_rear_space(), *self._reach, self._incoming_spare)
         self._waiting = cand[self.state[cand] == PENDING]
         new = cand[self.state[cand] == ACTIVE]
         if len(new):

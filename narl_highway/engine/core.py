@@ -29,7 +29,7 @@ from .config import EngineConfig
 from .idm import csr_expand, idm_acceleration
 from .kernels import (Approaches, JunctionDecisions, JunctionRules, JunctionTables, VehicleState, entry_conflicts,
                       insert_vehicles, junction_blocked, lane_rear_space, link_members, lookahead, merge_leaders,
-                      tl_phases, transitions)
+                      reach_table, tl_phases, transitions)
 from .invariants import StepSnapshot, check_step
 from .metrics import MetricsRecorder
 
@@ -106,6 +106,7 @@ class Engine:
         self.speed_factor = np.array([t.speed_factor for t in types], dtype=np.float64)
         # -- static lookups ---------------------------------------------------------------
         g = graph
+        self._reach = reach_table(routes.edge_ptr, routes.edges, g, c.strategic_lookahead)  # for choose_lane
         self._link_ctrl = inter.junction_ctrl[g.link_junction] if g.n_links else np.zeros(0, np.int32)
         self._rv_mode = c.junction_mode == "rv"
         self._signal_mode = c.junction_mode == "signal"
@@ -233,8 +234,7 @@ class Engine:
         insert_vehicles(cand, self.time, self.config.depart_speed, self.state, self.lane, self.pos, self.speed, self.k,
                         self.insert_time, self.length, self.min_gap, self.speed_factor, self.route_base,
                         self.route_len, r.edges, g.edge_lane_ptr, g.edge_lanes, g.lane_passenger, g.lane_speed,
-                        g.conn_key, g.conn_to_lane, g.n_edges, self._lane_rear_space(), g.lane_length,
-                        self.config.strategic_lookahead, self._incoming_spare)
+                        self._lane_rear_space(), *self._reach, self._incoming_spare)
 
     def _lane_rear_space(self) -> np.ndarray:
         """Per lane: free length from its start to the rearmost vehicle's rear (lane length if empty)."""
@@ -317,7 +317,7 @@ class Engine:
             fv, lane[fi], pos[fi], self.k[fv], horizon, self.route_base, self.route_len, r.edges, g.lane_internal,
             g.lane_next, g.lane_length, g.lane_passenger, g.edge_lane_ptr, g.edge_lanes, g.conn_key, g.conn_to_lane,
             g.conn_link, g.n_edges, g.link_first_lane, g.link_to_lane, g.link_length, lane_rear, lane_rear_speed,
-            rear_space, c.max_lookahead_lanes, c.strategic_lookahead, self.exit_target)
+            rear_space, c.max_lookahead_lanes, c.strategic_lookahead, self.exit_target, *self._reach)
         gap[fi] = gap_f
         lead_v[fi] = lead_f
         # the exit lane a front vehicle saw is the one it takes if it enters in this step
@@ -463,7 +463,7 @@ class Engine:
             self.length, self.route_base, self.route_len, r.edges, g.lane_internal, g.lane_next, g.lane_length,
             g.lane_passenger, g.lane_edge, g.edge_lane_ptr, g.edge_lanes, g.conn_key, g.conn_to_lane, g.conn_link,
             g.n_edges, g.link_first_lane, g.link_length, g.link_to_lane, self._lane_rear_space(), exit_room,
-            self.config.strategic_lookahead, self.exit_target, self.dt)
+            self.config.strategic_lookahead, self.exit_target, self.dt, *self._reach)
         self.metrics.record_merge_overlaps(np.unique(merged))
         if len(veh):
             self._on_junction_entry(veh, link)

@@ -41,7 +41,7 @@ IMPATIENCE_BRAKING_DELAY = 30.0
 def lookahead(fv, lane0, pos0, k0, horizon, route_base, route_len, route_edges, lane_internal, lane_next,
               lane_length, lane_passenger, edge_lane_ptr, edge_lanes, conn_key, conn_to_lane, conn_link, n_edges,
               link_first_lane, link_to_lane, link_length, lane_rear, lane_rear_speed, rear_space, max_depth,
-              strategic_lookahead, exit_target):
+              strategic_lookahead, exit_target, slot_ptr, reach_tab):
     """For lane-front vehicles ``fv``: the gap to the first vehicle ahead on the lanes of
     their route (inf if none within ``horizon``), its speed, the junction link they take
     at the end of their current lane (-1 when on an internal lane or at route end), and
@@ -98,8 +98,7 @@ def lookahead(fv, lane0, pos0, k0, horizon, route_base, route_len, route_edges, 
                     app_dist[i, n_app] = dist
                     n_app += 1
                 leaving, _ = choose_lane(v, k + 1, route_base, route_len, route_edges, edge_lane_ptr, edge_lanes,
-                                         lane_passenger, conn_key, conn_to_lane, n_edges, rear_space, lane_length,
-                                         strategic_lookahead, link_to_lane[link])
+                                         lane_passenger, rear_space, slot_ptr, reach_tab, link_to_lane[link])
                 if depth == 0:
                     exit_lane[i] = leaving
                 if leaving >= 0 and n_exit < APPROACH_LINKS:
@@ -229,8 +228,8 @@ KEEP_LANE_SPACE = 10.0
 
 
 @njit(cache=True)
-def choose_lane(v, k, route_base, route_len, route_edges, edge_lane_ptr, edge_lanes, lane_passenger, conn_key,
-                conn_to_lane, n_edges, rear, lane_length, strategic_lookahead, preferred=-1):
+def choose_lane(v, k, route_base, route_len, route_edges, edge_lane_ptr, edge_lanes, lane_passenger, rear,
+                slot_ptr, reach_tab, preferred=-1):
     """Lane of route edge ``k`` for vehicle ``v``: among the passenger lanes connecting to
     its next edge, those that lead on farthest along its route without a lane change
     (:func:`_reach`, counted up to ``strategic_lookahead`` m past the edge's end), and
@@ -246,8 +245,12 @@ def choose_lane(v, k, route_base, route_len, route_edges, edge_lane_ptr, edge_la
     good lanes unless another has at least :data:`KEEP_LANE_SPACE` m more free space: as
     in SUMO, a vehicle keeps the lane its link gives it unless changing gains room, so
     parallel streams through a junction stay parallel instead of all choosing one lane
-    (and merging there)."""
-    edge = route_edges[route_base[v] + k]
+    (and merging there).
+
+    ``slot_ptr``, ``reach_tab``: :func:`reach_table`, each lane's :func:`_reach` along each
+    route, made once (it depends on the route and the network only, not on the traffic)."""
+    p = route_base[v] + k
+    edge = route_edges[p]
     last = k + 1 >= route_len[v]
     best, best_score, best_reach = -1, -np.inf, -1.0
     for r in range(edge_lane_ptr[edge], edge_lane_ptr[edge + 1]):
@@ -256,14 +259,49 @@ def choose_lane(v, k, route_base, route_len, route_edges, edge_lane_ptr, edge_la
             continue
         reach = np.inf
         if not last:
-            reach = _reach(ln, v, k, 0, 0.0, route_base, route_len, route_edges, lane_length, conn_key, conn_to_lane,
-                           n_edges, strategic_lookahead)
+            reach = reach_tab[slot_ptr[p] + r - edge_lane_ptr[edge]]
             if reach <= 0.0:
                 continue  # no connection to the next edge
         score = rear[ln] + (KEEP_LANE_SPACE if ln == preferred else 0.0)
         if reach > best_reach + _REACH_TIE or (reach >= best_reach - _REACH_TIE and score > best_score):
             best, best_score, best_reach = ln, score, reach
     return best, (rear[best] if best >= 0 else -np.inf)
+
+
+@njit(cache=True)
+def _reach_table(route_ptr, route_edges, edge_lane_ptr, edge_lanes, lane_passenger, lane_length, conn_key,
+                 conn_to_lane, n_edges, budget):
+    n_pos = route_edges.shape[0]
+    slot_ptr = np.zeros(n_pos + 1, np.int64)
+    for p in range(n_pos):
+        e = route_edges[p]
+        slot_ptr[p + 1] = slot_ptr[p] + edge_lane_ptr[e + 1] - edge_lane_ptr[e]
+    reach_tab = np.full(slot_ptr[n_pos], np.inf)
+    base = route_ptr[:-1].copy()
+    length = route_ptr[1:] - route_ptr[:-1]
+    for q in range(base.shape[0]):
+        for j in range(length[q] - 1):  # on a route's last edge every lane is as good (not looked up)
+            p = base[q] + j
+            e = route_edges[p]
+            for r in range(edge_lane_ptr[e], edge_lane_ptr[e + 1]):
+                ln = edge_lanes[r]
+                if lane_passenger[ln]:
+                    reach_tab[slot_ptr[p] + r - edge_lane_ptr[e]] = _reach(
+                        ln, q, j, 0, 0.0, base, length, route_edges, lane_length, conn_key, conn_to_lane, n_edges,
+                        budget)
+    return slot_ptr, reach_tab
+
+
+def reach_table(route_ptr, route_edges, graph, strategic_lookahead):
+    """Per route position (an index into the compiled routes' ``edges``) and lane of that
+    edge, how far the lane leads on along the route (:func:`_reach`, up to
+    ``strategic_lookahead`` m): ``(slot_ptr, reach_tab)``, the lanes of position ``p`` at
+    ``reach_tab[slot_ptr[p]:slot_ptr[p + 1]]`` in the edge's lane order. :func:`choose_lane`
+    reads it instead of walking the route again for every lane at every junction of every
+    look-ahead in every step: the walk's result depends on the route and the network only."""
+    return _reach_table(np.asarray(route_ptr, np.int64), route_edges, graph.edge_lane_ptr, graph.edge_lanes,
+                        graph.lane_passenger, graph.lane_length, graph.conn_key, graph.conn_to_lane, graph.n_edges,
+                        float(strategic_lookahead))
 
 
 @njit(cache=True)
@@ -329,8 +367,7 @@ def lane_rear_space(act, lane, pos, length, lane_length):
 @njit(cache=True)
 def insert_vehicles(cand, time_now, depart_speed, state, lane, pos, speed, k, insert_time, length, min_gap,
                     speed_factor, route_base, route_len, route_edges, edge_lane_ptr, edge_lanes, lane_passenger,
-                    lane_speed, conn_key, conn_to_lane, n_edges, rear, lane_length, strategic_lookahead,
-                    incoming_spare):
+                    lane_speed, rear, slot_ptr, reach_tab, incoming_spare):
     """Insert due departures (``cand``, in departure order) FIFO per origin edge: a vehicle
     that finds no room blocks the ones behind it on the same edge this step. Room is the
     free length at the lane's start and, behind it, ``incoming_spare``: a vehicle about to
@@ -344,7 +381,7 @@ def insert_vehicles(cand, time_now, depart_speed, state, lane, pos, speed, k, in
         if blocked[edge]:
             continue
         ln, space = choose_lane(v, 0, route_base, route_len, route_edges, edge_lane_ptr, edge_lanes, lane_passenger,
-                                conn_key, conn_to_lane, n_edges, rear, lane_length, strategic_lookahead)
+                                rear, slot_ptr, reach_tab)
         if ln < 0 or space < length[v] + min_gap[v] or incoming_spare[ln] < min_gap[v]:
             blocked[edge] = True
             continue
@@ -363,7 +400,7 @@ def insert_vehicles(cand, time_now, depart_speed, state, lane, pos, speed, k, in
 def transitions(act, t_end, state, lane, pos, speed, k, arrive_time, length, route_base, route_len, route_edges,
                 lane_internal, lane_next, lane_length, lane_passenger, lane_edge, edge_lane_ptr, edge_lanes, conn_key,
                 conn_to_lane, conn_link, n_edges, link_first_lane, link_length, link_to_lane, rear, exit_room,
-                strategic_lookahead, exit_target, dt):
+                strategic_lookahead, exit_target, dt, slot_ptr, reach_tab):
     """Carry vehicles past lane ends: into junction links (returned as entry events),
     along internal lanes, onto the next edge, or off the network.
 
@@ -408,8 +445,7 @@ def transitions(act, t_end, state, lane, pos, speed, k, arrive_time, length, rou
                 new_lane = exit_target[v]
                 if new_lane < 0 or lane_edge[new_lane] != edge:
                     new_lane, _ = choose_lane(v, k[v] + 1, route_base, route_len, route_edges, edge_lane_ptr,
-                                              edge_lanes, lane_passenger, conn_key, conn_to_lane, n_edges, room,
-                                              lane_length, strategic_lookahead, nl)
+                                              edge_lanes, lane_passenger, room, slot_ptr, reach_tab, nl)
                     if new_lane < 0:
                         new_lane = nl
                 if new_lane != nl and excess > room[new_lane] + 1e-6 and room[nl] >= excess and lane_passenger[nl] and (
@@ -455,8 +491,7 @@ def transitions(act, t_end, state, lane, pos, speed, k, arrive_time, length, rou
                 t = exit_target[v]
                 if t < 0 or lane_edge[t] != edge:
                     t, _ = choose_lane(v, k[v] + 1, route_base, route_len, route_edges, edge_lane_ptr, edge_lanes,
-                                       lane_passenger, conn_key, conn_to_lane, n_edges, exit_room, lane_length,
-                                       strategic_lookahead, link_to_lane[link])
+                                       lane_passenger, exit_room, slot_ptr, reach_tab, link_to_lane[link])
                 if t < 0:
                     t = link_to_lane[link]
                 exit_target[v] = t
