@@ -31,6 +31,8 @@ class LoopCase:
     actor_learner: bool = False
     legacy: bool = False  # today's trainer: one update per decision step (replay_ratio None)
     label: str = ""
+    batch_size: int | None = None  # None: the run's batch size
+    threads: int = 1  # torch threads for the updates
 
 
 def run_loop(case: LoopCase, steps: int, hidden=(512, 512, 512), batch_size: int = 256, replay_ratio: float = 4.0,
@@ -41,20 +43,21 @@ def run_loop(case: LoopCase, steps: int, hidden=(512, 512, 512), batch_size: int
     from .config import RainbowConfig
     from .train import TrainArgs, train
 
+    batch_size = case.batch_size or batch_size
     starts = learning_starts if case.learning else 10**9  # learning off: no update ever falls due
     cfg = RainbowConfig(hidden_sizes=tuple(hidden), batch_size=batch_size, learning_starts=starts,
                         buffer_capacity=200_000, env_steps_per_iteration=int(steps), iterations=1,
                         replay_ratio=None if case.legacy else replay_ratio)
     with tempfile.TemporaryDirectory() as tmp:
         args = TrainArgs(scenario=case.scenario, iterations=1, seed=seed, device=device, run_dir=tmp,
-                         duration=duration, num_envs=case.num_envs, actor_learner=case.actor_learner,
+                         duration=duration, num_envs=case.num_envs, actor_learner=case.actor_learner, threads=case.threads,
                          env={"warmup": min(warmup, duration / 2), "warmup_controller": "fcfs"}, rainbow=cfg)
         r = train(args, progress=False)
     wall = max(r["wall_s"], 1e-9)
     return {"scenario": case.scenario, "B": case.num_envs, "mode": case.label, "steps_per_s": r["global_step"] / wall,
             "copy_steps_per_s": r["global_step"] * case.num_envs / wall, "transitions_per_s": r["transitions"] / wall,
             "updates_per_s": r["updates"] / wall, "samples_per_s": r["updates"] * batch_size / wall,
-            "transitions": r["transitions"], "updates": r["updates"], "wall_s": wall}
+            "transitions": r["transitions"], "updates": r["updates"], "wall_s": wall, "batch": batch_size}
 
 
 def default_cases(grid_envs=(1, 16, 64), colorado_envs=(1, 8, 16)) -> list[LoopCase]:
@@ -66,6 +69,9 @@ def default_cases(grid_envs=(1, 16, 64), colorado_envs=(1, 8, 16)) -> list[LoopC
         for b in envs:
             cases.append(LoopCase(scenario, b, True, label="on, 1 process"))
             cases.append(LoopCase(scenario, b, True, actor_learner=True, label="on, actor/learner"))
+        # fewer, larger updates on both cores: the same samples per transition at a lower cost per sample
+        for batch in (512, 1024):
+            cases.append(LoopCase(scenario, envs[-1], True, batch_size=batch, threads=2, label=f"on, batch {batch}, 2 threads"))
     return cases
 
 
@@ -75,13 +81,12 @@ def loop_rows(cases, steps: int = 100, replay_ratio: float | None = None, **kw) 
     the ratio today's trainer had in this run on the same scenario (its updates x batch /
     its transitions): the same samples learned per transition, so transitions/s compare."""
     rows, today_ratio = [], {}
-    bs = kw.get("batch_size", 256)
     for c in sorted(cases, key=lambda c: not c.legacy):  # today's trainer first: its ratio is the others'
         n = steps if (c.num_envs == 1 or not c.learning) else max(2, steps // c.num_envs)
         ratio = replay_ratio if replay_ratio is not None else today_ratio.get(c.scenario, 4.0)
         row = run_loop(c, n, replay_ratio=ratio, **kw)
         if c.legacy:
-            today_ratio[c.scenario] = max(row["updates"], 1) * bs / max(row["transitions"], 1)
+            today_ratio[c.scenario] = max(row["updates"], 1) * row["batch"] / max(row["transitions"], 1)
         row["replay_ratio"] = today_ratio.get(c.scenario, ratio) if c.legacy else (ratio if c.learning else 0.0)
         rows.append(row)
     for row in rows:  # ratios against B = 1 of the same scenario: learning off vs off, on vs today's trainer
@@ -154,7 +159,7 @@ def print_tables(console, device: str = "cpu", steps: int = 100) -> None:
     resolve_device(device)  # a clear error for cuda without a GPU, before any work
     if steps < 10:
         raise ValueError(f"--steps must be >= 10, got {steps}")
-    t = Table(title=f"training loop, 3x512 C51, batch 256, {steps} decision steps a run (B > 1 learning: steps / B); "
+    t = Table(title=f"training loop, 3x512 C51, batch 256 unless the mode says, {steps} decision steps a run (B > 1 learning: steps / B); "
                     f"learning at today's replay ratio (today: 1 update per decision step); ratios against B = 1 "
                     f"(learning off) or today's trainer (learning on)")
     for col in ("scenario", "B", "mode", "ratio", "steps/s", "copy-steps/s", "transitions/s", "updates/s", "samples/s",

@@ -74,6 +74,9 @@ class TrainArgs:
     actor_learner: bool = False
     """True: a learner process runs the updates while this process steps the envs (two cores,
     not bit-reproducible); False: one process, same seed same result"""
+    threads: int = 1
+    """torch threads for the updates on CPU: 1 suits small batches (extra threads only add
+    overhead there); 2 pays from batch 512 on (1.6x the updates/s at 512 on 2 cores, measured)"""
     env: dict[str, Any] = field(default_factory=dict)
     """further env config overrides (nested dicts merge with the env defaults)"""
     rainbow: RainbowConfig = field(default_factory=RainbowConfig)
@@ -94,6 +97,8 @@ class TrainArgs:
             raise ValueError(f"num_envs must be an integer >= 1, got {self.num_envs!r}")
         if self.backend == "sumo" and self.num_envs > 1:
             raise ValueError("--num-envs above 1 needs the light backend: libsumo runs one simulation per process")
+        if isinstance(self.threads, bool) or not isinstance(self.threads, int) or self.threads < 1:
+            raise ValueError(f"threads must be an integer >= 1, got {self.threads!r}")
         if int(self.checkpoint_every) < 1:
             raise ValueError(f"checkpoint_every must be >= 1, got {self.checkpoint_every!r}")
         self.rainbow.validate()
@@ -177,7 +182,7 @@ def train(args: TrainArgs, progress: bool = True) -> dict:
     cfg = args.rainbow.replace(device=args.device, seed=args.seed)
     device = resolve_device(cfg.device)  # clear error for cuda without a GPU, before any work
     if device.type == "cpu":
-        torch.set_num_threads(1)  # small networks: threads only add overhead (measured 40x on 2 cores)
+        torch.set_num_threads(args.threads)  # 1 by default: at small batches threads only add overhead
     run_dir = Path(args.run_dir)
     ckpt_path, state_path = run_dir / "checkpoint.pt", run_dir / "state.json"
     _check_run_dir(args)  # before any work: nothing in run_dir is touched if it fails

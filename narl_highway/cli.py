@@ -412,6 +412,7 @@ def train(
                                                  "--train-frequency decision steps"),
     actor_learner: str = typer.Option("off", help="on: a learner process runs the updates while this one steps the "
                                                   "envs (two cores, not bit-reproducible) | off: one process"),
+    threads: int = typer.Option(1, help="torch threads for the updates on CPU (2 pays from --batch-size 512 on)"),
 ):
     """Train one Rainbow DQN policy shared by all RVs; TensorBoard scalars under run_dir/tb."""
     _need("train", "narl train")
@@ -436,7 +437,7 @@ def train(
         args = TrainArgs(scenario=sc_name(scenario), backend=backend, policy=policy, rv_rate=rv_rate,
                          iterations=iterations, seed=seed, device=device, run_dir=str(rd), duration=duration,
                          checkpoint_every=checkpoint_every, resume=resume, overwrite=overwrite,
-                         num_envs=num_envs, actor_learner=actor_learner == "on",
+                         num_envs=num_envs, actor_learner=actor_learner == "on", threads=threads,
                          env={"warmup": min(warmup, duration / 2), "demand_scale": demand_scale,
                               "reward": {"alpha": neighbor_weight, "local_waiting": local_waiting}},
                          rainbow=cfg)
