@@ -29,7 +29,8 @@ from .fileio import atomic_write_text
 #: 7: two foe links with a major green at once do not hold each other (SUMO's G).
 #: 8: vehicles leaving a junction follow their merge leaders (no more overlaps on merges).
 #: 9: conflicts are timed (a foe counts only if still at the crossing when the vehicle could reach it).
-ENGINE_REVISION = 9
+#: 10: SUMO backend: a Go releases an RV's hold that its Stop carried over a small junction (the light engine is unchanged).
+ENGINE_REVISION = 10
 
 
 def checkpoint_digests(checkpoints: Mapping[str, str]) -> dict[str, str]:

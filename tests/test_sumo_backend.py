@@ -32,7 +32,7 @@ from narl_highway.engine.controllers import AlwaysGo, FirstComeFirstServed
 from narl_highway.engine.core import Engine, EngineError
 from narl_highway.engine.metrics import MetricsRecorder
 from narl_highway.scenario import Scenario
-from narl_highway.semantics import HUMAN, ROBOT
+from narl_highway.semantics import GO, HUMAN, ROBOT, STOP
 from narl_highway.simulation import make_departures, make_engine
 
 libsumo = pytest.importorskip("libsumo")
@@ -320,3 +320,28 @@ def test_traci_gives_the_same_run(cross):
     assert tra["backend"] == "traci" and lib["backend"] == "libsumo"
     for key in ("passages", "arrived", "inserted", "vehicle_updates", "conflicts", "forced_commits"):
         assert lib[key] == tra[key], key
+
+
+def test_a_stop_carried_over_a_small_junction_is_released_by_go():
+    # ingolstadt1: approach 653473569#5 -> small uncontrolled junction -> 164051413 (8.9 m)
+    # -> the controlled junction. An RV told Stop on the first edge keeps its command (and
+    # its hold, placed on the crossing's edge) over the small junction; the Go it gets
+    # there must release the hold. It once did not (the backend forgot the Stop at every
+    # junction entry, so the Go left the RV held for good, and FCFS, which reserves the
+    # link of a granted RV, locked the whole net at t = 450 s).
+    held_on_go = {}  # RV slot: steps it stood held by SUMO while told Go
+
+    def upstream_stop(eng):
+        v = eng.decision_requests()["vehicle"]
+        # Go from the step after the RV entered the small junction (it is inside it, or past it)
+        past = (eng.k[v] == eng.routes.xing_step[eng.xing[v]]) | eng.graph.lane_internal[eng.lane[v]]
+        for x in v[past & (eng.rv_cmd[v] == GO)].tolist():
+            if eng._sim.vehicle.isStopped(eng.vehicle_ids[x]):
+                held_on_go[x] = held_on_go.get(x, 0) + 1
+        return v, np.where(past, GO, STOP).astype(np.int8)
+
+    with make_sumo_engine("ingolstadt1", duration=400.0, seed=0, rv_rate=1.0, junction_mode="rv") as eng:
+        eng.run(upstream_stop)
+        stuck = sorted(eng.vehicle_ids[x] for x, n in held_on_go.items() if n > 3)
+        assert not stuck, f"RVs told Go but still held at their stop: {stuck[:5]}"
+        assert len(eng.metrics.passages()["vehicle"]) > 50
