@@ -74,6 +74,14 @@ def test_grid_rvs_identical_per_copy():
     assert sum(m["collisions"] for m in out) > 0  # the sparse collision rows are exercised
 
 
+def test_grid_junction_leaders_identical_per_copy():
+    # inside_foes="follow" reads the junction entry times (a per-vehicle array) and the
+    # foes inside: both per copy
+    out = _compare("grid-2x2", "rv", 300.0, [5, 6], [0.6, 0.0], [1.0, 1.3], inside_foes="follow",
+                   leave_speed="follow")
+    assert all(m["passages"] > 0 for m in out)
+
+
 def test_grid_non_dyadic_step_identical_per_copy():
     # 0.2 s is no binary fraction: zone clocks are inexact and their per-copy means take the np.mean path
     _compare("grid-2x2", "signal", 60.0, [0, 1], [0.5, 0.5], [2.0, 2.0], step_length=0.2)

@@ -259,3 +259,73 @@ def test_a_conflict_is_a_foe_still_at_the_crossing_when_the_vehicle_could_reach_
     assert not _entry_conflict(10.0, timed=True)  # it clears in 0.2 s; the vehicle needs 1.1 s
     assert _entry_conflict(1.0, timed=True) and _entry_conflict(1.0, timed=False)  # 2 s: still there
     assert _entry_conflict(0.0, timed=True)  # standing over the point
+
+
+def _enters_while_foe_inside(tmp_path, rule: str):
+    """A minor vehicle (west->east) takes a gap at full speed; a priority one (south->north)
+    follows 2 s behind it and is 26 m from its line when the minor one is inside. When does
+    the priority one enter, how slow does it get before, and was the minor one inside the
+    junction while it approached?"""
+    tmp_path.mkdir()
+    sc = _prio_cross(tmp_path, 200.0)
+    dep = Departures(time=np.array([0.0, 2.0]), route=np.array([0, 2], np.int32), is_rv=np.zeros(2, bool),
+                     routes=sc.demand.routes, route_ids=sc.demand.route_ids, duration=120.0)
+    eng = make_engine(sc, departures=dep, duration=120.0, junction_mode="priority", inside_foes=rule)
+    g = eng.graph
+    entered, slowest, foe_inside = np.full(2, np.nan), np.inf, False
+    inside = lambda v: eng.lane[v] >= 0 and bool(g.lane_internal[eng.lane[v]])  # noqa: E731
+    while not eng.done:
+        eng.step()
+        for v in (0, 1):
+            if np.isnan(entered[v]) and inside(v):
+                entered[v] = eng.time
+        if np.isnan(entered[1]) and eng.time > 12.0:  # up to speed, 60 m from its line
+            slowest = min(slowest, float(eng.speed[1]))
+            foe_inside |= inside(0)
+        assert not eng.collisions_now().any()
+    s = eng.metrics.summary()
+    assert s["collisions"] == 0 and s["conflicts"] == 0 and s["arrived"] == 2
+    return entered, slowest, foe_inside
+
+
+def test_a_vehicle_enters_behind_a_foe_leaving_the_crossing_with_junction_leaders(tmp_path):
+    # SUMO's entry link (MSLink::opened) judges approaching foes only; a foe already inside
+    # is a junction leader (MSLink::getLeaderInfo): the vehicle goes on and brakes for it
+    # only as far as following it (or halting short of the crossing point) needs. 'hold'
+    # (engine revision 9) brakes it to halt at its line until the foe has cleared the point
+    hold, slow_hold, inside_hold = _enters_while_foe_inside(tmp_path / "hold", "hold")
+    follow, slow_follow, inside_follow = _enters_while_foe_inside(tmp_path / "follow", "follow")
+    assert inside_hold and inside_follow
+    assert hold[0] == follow[0] and hold[0] < follow[1] < hold[1]  # it goes in right behind the foe
+    assert slow_hold < 6.0 < 10.0 < slow_follow  # braking for the line / hardly at all
+    with pytest.raises(ValueError, match="inside_foes"):
+        make_engine(_prio_cross(tmp_path / "hold", 200.0), duration=10.0, junction_mode="priority", inside_foes="yield")
+
+
+def _leaders(front_x: float, foe_rear: float, foe_speed: float, entry_x: float = np.inf, entry_o: float = 0.0):
+    """Vehicle 0 on link 0 (front ``front_x`` m along it, negative before it), vehicle 1 on
+    foe link 1 (length 5, rear at ``foe_rear``); the paths cross 5 m along both links."""
+    from narl_highway.engine.kernels import link_leaders
+
+    i64 = lambda *a: np.array(a, np.int64)  # noqa: E731
+    lane, pos = np.array([0, 1]), np.array([max(front_x, 0.0), foe_rear + 5.0])
+    return link_leaders(i64(0), i64(0), np.array([front_x]), lane, pos, np.array([5.0, foe_speed]),
+                        np.array([5.0, 5.0]), np.zeros(2), i64(0, 1), np.array([np.inf, np.inf]), np.zeros(2, bool),
+                        0.1, np.array([entry_x, entry_o]), i64(0, 1, 2), i64(0, 1), i64(0, 1, 2), i64(1, 0),
+                        np.array([5.0, 5.0]), np.array([5.0, 5.0]))
+
+
+def test_junction_leaders_are_projected_onto_the_path_and_allow_driving_up_to_the_crossing():
+    from narl_highway.engine.kernels import LINK_LEADER_STOP
+
+    # 3 m before the link, the foe's rear 2 m short of the crossing: a leader 8 - 2 m ahead
+    row, gap, lead_v, halt = _leaders(-3.0, 3.0, 4.0)
+    assert row.tolist() == [0] and gap[0] == pytest.approx(6.0) and lead_v[0] == 4.0
+    assert halt[0] == pytest.approx(8.0 - LINK_LEADER_STOP)
+    assert len(_leaders(-3.0, 5.5, 4.0)[0]) == 0  # the foe has cleared the point
+    assert len(_leaders(6.0, 3.0, 4.0, entry_x=1.0)[0]) == 0  # over the point itself: it clears it
+    # inside both: the one that entered later brakes, unless the other is over the point
+    assert len(_leaders(1.0, -1.0, 4.0, entry_x=1.0, entry_o=2.0)[0]) == 0  # foe's front 1 m short of the point
+    assert len(_leaders(1.0, -1.0, 4.0, entry_x=3.0, entry_o=2.0)[0]) == 1
+    assert len(_leaders(1.0, 1.0, 4.0, entry_x=1.0, entry_o=2.0)[0]) == 1  # its front is over the point
+    assert len(_leaders(1.0, -1.0, 0.0, entry_x=3.0, entry_o=2.0)[0]) == 0  # standing short of it: no threat

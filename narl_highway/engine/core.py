@@ -28,7 +28,7 @@ from ..semantics import GO, STOP
 from .config import EngineConfig
 from .idm import csr_expand, idm_acceleration
 from .kernels import (Approaches, JunctionDecisions, JunctionRules, JunctionTables, VehicleState, entry_conflicts,
-                      insert_vehicles, junction_blocked, lane_rear_space, link_members, lookahead, merge_leaders,
+                      insert_vehicles, junction_blocked, lane_rear_space, link_leaders, link_members, lookahead, merge_leaders,
                       tl_phases, transitions)
 from .invariants import StepSnapshot, check_step
 from .metrics import MetricsRecorder
@@ -88,6 +88,7 @@ class Engine:
         self.hold = np.zeros(n)  # s held stopped under a Stop command in the current zone
         self.rv_conflict = np.zeros(n, bool)  # set on entering a junction with a conflict
         self.entered_go = np.zeros(n, bool)  # RV inside a controlled junction it entered on Go
+        self.link_entry = np.full(n, _INF)  # s: when the vehicle entered its last junction link (junction leaders)
         # lane a vehicle inside a junction will leave it onto (chosen as it enters); on a
         # normal lane, the choice its look-ahead made for the next junction (-1: none)
         self.exit_target = np.full(n, -1, np.int32)
@@ -132,7 +133,7 @@ class Engine:
         self._junction_rules = JunctionRules(
             float(self.dt), float(c.gap_acceptance), float(c.approach_horizon), bool(c.keep_clear), self._rv_mode,
             float(c.waiting_speed), c.yield_clearance == "link", float(c.time_to_impatience),
-            c.leave_speed == "follow", c.foe_arrival == "accelerating")
+            c.leave_speed == "follow", c.foe_arrival == "accelerating", c.inside_foes == "follow")
         self.metrics = MetricsRecorder(self)
         self.forced_now = np.zeros(0, np.int64)  # vehicles that made a forced commit in the last step
         self._requests = np.zeros(0, np.int64)
@@ -397,6 +398,29 @@ class Engine:
             # event, counted by _transitions)
             reach = np.maximum(v - self.emergency[act] * dt, 0.0) * dt
             np.minimum.at(hard_gap, r, np.maximum(m_hard[led], reach[r]))
+        # --- junction leaders (inside_foes="follow") ------------------------------------
+        if c.inside_foes == "follow" and (len(ii) or len(e_row)):
+            # subjects: every vehicle inside a junction, and each front vehicle free to enter
+            # its next link within its braking reach (SUMO looks that far ahead)
+            r0 = np.flatnonzero((slot_j == 0) & ~blocked[:n_line]) if len(e_row) else np.zeros(0, np.int64)
+            v0r = v[fi[rows[r0]]]
+            r0 = r0[d_line[r0] < v0r * dt + v0r * v0r / (2.0 * self.decel[fv[rows[r0]]]) + 2.0]
+            s_row = np.r_[ii, fi[rows[r0]]]
+            s_veh = act[s_row]
+            mem_ptr, members = link_members(act, self.lane, g.lane_internal, g.lane_link, g.n_links)
+            p_sub, p_gap, p_lead, p_halt = link_leaders(
+                s_veh, np.r_[i_link, link[r0]].astype(np.int64), np.r_[i_front, -d_line[r0]], self.lane, self.pos,
+                self.speed, self.length, g.lane_link_offset, g.lane_link, self._link_wait, self.entered_go,
+                c.waiting_speed, self.link_entry, mem_ptr, members, g.foe_ptr, g.foe_link, g.foe_cross_self,
+                g.foe_cross_other)
+            if len(p_sub):
+                r, mv = s_row[p_sub], s_veh[p_sub]
+                idm = (self.accel[mv], self.decel[mv], self.tau[mv], self.delta[mv], self.min_gap[mv])
+                a_follow = idm_acceleration(v[r], v0[r], p_gap, v[r] - p_lead, *idm)
+                a_halt = idm_acceleration(v[r], v0[r], p_halt + self.min_gap[mv], v[r], *idm)
+                np.minimum.at(a_merge, r, np.maximum(a_follow, a_halt))
+                reach = np.maximum(v[r] - self.emergency[mv] * dt, 0.0) * dt
+                np.minimum.at(hard_gap, r, np.maximum(np.maximum(p_gap, p_halt), reach))
         # --- IDM ----------------------------------------------------------------------
         line_gap = stop_dist - c.stop_line_margin + self.min_gap[act]
         use_line = line_gap < gap
@@ -481,6 +505,7 @@ class Engine:
                                    self.accel, self.config.conflict_timing == "timed")
         self.rv_conflict[veh] = conflict & self.is_rv[veh]
         self.entered_go[veh] = rv_go & (ctrl >= 0)
+        self.link_entry[veh] = self.time
         self.metrics.record_conflicts(junction, conflict, rv_go & conflict)
         # passages through controlled intersections
         x = self.xing[veh]

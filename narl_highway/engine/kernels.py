@@ -629,7 +629,7 @@ JunctionTables = namedtuple("JunctionTables", "link_ctrl wait_lane link_wait lin
                                               "foe_ptr foe_link foe_yield foe_cross_self foe_cross_other lane_speed")
 #: the rule parameters (EngineConfig), as numbers
 JunctionRules = namedtuple("JunctionRules", "dt gap_acceptance approach_horizon keep_clear rv_mode waiting_speed "
-                                            "clear_link time_to_impatience leave_follow foe_accelerating")
+                                            "clear_link time_to_impatience leave_follow foe_accelerating inside_follow")
 
 
 @njit(cache=True)
@@ -677,7 +677,7 @@ def junction_blocked(decisions, approaches, link_sig, lane_rear, lane_rear_speed
     (link_ctrl, wait_lane, link_wait, link_length, lane_link, lane_link_offset, foe_ptr, foe_link, foe_yield,
      foe_cross_self, foe_cross_other, lane_speed) = tables
     (dt, gap_acceptance, approach_horizon, keep_clear, rv_mode, waiting_speed, clear_link, time_to_impatience,
-     leave_follow, foe_accelerating) = rules
+     leave_follow, foe_accelerating, inside_follow) = rules
     n_links = foe_ptr.shape[0] - 1
     n = veh.shape[0]
     blocked = np.zeros(n, np.bool_)
@@ -760,7 +760,10 @@ def junction_blocked(decisions, approaches, link_sig, lane_rear, lane_rear_speed
             # two foe links with a major green at once (a defect of the plan: Colorado's
             # intersection 16, phase 2) do not hold each other: a G has priority, as in
             # SUMO, so both streams enter together and their crossings count as conflicts
-            if not occ and not _both_major(link_sig, lk, f):
+            # inside_foes='follow': at a line, foes inside do not hold the vehicle; it enters
+            # and brakes for them as junction leaders (link_leaders), as SUMO's entry link
+            # (MSLink::opened) only judges approaching foes
+            if not occ and not (inside_follow and not at_wait[i]) and not _both_major(link_sig, lk, f):
                 for m in range(mem_ptr[f], mem_ptr[f + 1]):
                     o = members[m]
                     if _threat(o, foe_cross_other[r], lane, pos, speed, length, lane_link_offset, lane_link,
@@ -873,6 +876,64 @@ def junction_blocked(decisions, approaches, link_sig, lane_rear, lane_rear_speed
         else:
             granted[lk] = True
     return blocked, forced
+
+
+#: m short of a crossing point where a vehicle halts for a junction leader (about half a
+#: lane: SUMO measures its distance to the crossing less half the foe lane's width)
+LINK_LEADER_STOP = 1.5
+
+
+@njit(cache=True)
+def link_leaders(sub_veh, sub_link, sub_front, lane, pos, speed, length, lane_link_offset, lane_link, link_wait,
+                 entered_go, waiting_speed, link_entry, mem_ptr, members, foe_ptr, foe_link, foe_cross_self,
+                 foe_cross_other):
+    """SUMO's internal-lane leaders (``MSLink::getLeaderInfo``, ``MSVehicle::checkLinkLeader``)
+    for subjects ``sub_veh`` on (or about to enter) ``sub_link``, fronts at ``sub_front`` m
+    along it (negative before its start): every vehicle on a foe link that has not cleared
+    the crossing point and is a threat there (:func:`_threat`), and that leads the subject
+    (it entered its junction earlier, or it is over the crossing point already: the later
+    one brakes), is a leader projected onto the subject's path with the same distance to
+    the crossing point. The subject follows it, or drives up to the crossing point and
+    halts there (``LINK_LEADER_STOP`` short of it), whichever allows more: SUMO's
+    ``getSafeFollowSpeed`` with ``distToCrossing``. Subjects over their crossing point do
+    not brake for it (they clear it). Returns per pair: subject row, projected gap (m,
+    bumper to bumper), the leader's speed, the distance to the halt point."""
+    total = 0
+    for i in range(sub_veh.shape[0]):
+        lk = sub_link[i]
+        for r in range(foe_ptr[lk], foe_ptr[lk + 1]):
+            f = foe_link[r]
+            total += mem_ptr[f + 1] - mem_ptr[f]
+    row = np.empty(total, np.int64)
+    gap = np.empty(total)
+    lead_v = np.empty(total)
+    d_halt = np.empty(total)
+    n = 0
+    for i in range(sub_veh.shape[0]):
+        x = sub_veh[i]
+        lk = sub_link[i]
+        ex = link_entry[x] if sub_front[i] >= 0.0 else np.inf
+        for r in range(foe_ptr[lk], foe_ptr[lk + 1]):
+            cs = foe_cross_self[r]
+            if sub_front[i] >= cs:
+                continue
+            co = foe_cross_other[r]
+            f = foe_link[r]
+            for m in range(mem_ptr[f], mem_ptr[f + 1]):
+                o = members[m]
+                if o == x or not _threat(o, co, lane, pos, speed, length, lane_link_offset, lane_link, link_wait,
+                                         entered_go, waiting_speed):
+                    continue
+                front_o = lane_link_offset[lane[o]] + pos[o]
+                leads = link_entry[o] < ex or (link_entry[o] == ex and o < x) or front_o >= co
+                if not leads:
+                    continue
+                row[n] = i
+                gap[n] = (cs - sub_front[i]) - (co - (front_o - length[o]))
+                lead_v[n] = speed[o]
+                d_halt[n] = max(cs - LINK_LEADER_STOP - sub_front[i], 0.0)
+                n += 1
+    return row[:n], gap[:n], lead_v[:n], d_halt[:n]
 
 
 @njit(cache=True)
