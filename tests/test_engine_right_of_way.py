@@ -329,3 +329,27 @@ def test_junction_leaders_are_projected_onto_the_path_and_allow_driving_up_to_th
     assert len(_leaders(1.0, -1.0, 4.0, entry_x=3.0, entry_o=2.0)[0]) == 1
     assert len(_leaders(1.0, 1.0, 4.0, entry_x=1.0, entry_o=2.0)[0]) == 1  # its front is over the point
     assert len(_leaders(1.0, -1.0, 0.0, entry_x=3.0, entry_o=2.0)[0]) == 0  # standing short of it: no threat
+
+
+def _entry_speed(sc, route: int, **config) -> float:
+    """The speed at which a vehicle alone on the network enters the junction."""
+    dep = Departures(time=np.array([0.0]), route=np.array([route], np.int32), is_rv=np.zeros(1, bool),
+                     routes=sc.demand.routes, route_ids=sc.demand.route_ids, duration=60.0)
+    eng = make_engine(sc, departures=dep, duration=60.0, junction_mode="priority", **config)
+    while not eng.done:
+        eng.step()
+        if eng.lane[0] >= 0 and eng.graph.lane_internal[eng.lane[0]]:
+            return float(eng.speed[0])
+    raise AssertionError("it never entered")
+
+
+def test_a_yielding_vehicle_approaches_slowly_until_it_sees_the_foes(tmp_path):
+    # SUMO (MSVehicle::processLinkApproaches): on a link that yields, a vehicle farther
+    # than the foe visibility distance from its line brakes as if to halt there, even on an
+    # empty network; within it, it goes on. A priority vehicle is not slowed
+    sc = _prio_cross(tmp_path, 200.0)
+    minor_free, minor_vis = _entry_speed(sc, 0), _entry_speed(sc, 0, foe_visibility=4.5)
+    assert minor_free > 13.0 and 0.5 < minor_vis < 7.0
+    assert _entry_speed(sc, 2) == _entry_speed(sc, 2, foe_visibility=4.5)
+    with pytest.raises(ValueError, match="foe_visibility"):
+        make_engine(sc, duration=10.0, junction_mode="priority", foe_visibility=-1.0)

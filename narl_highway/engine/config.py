@@ -18,6 +18,7 @@ class EngineConfig:
     leave_speed: str = "free"  # a yielding vehicle's speed leaving the link, for its leave time: 'free' (accelerating freely) | 'follow' (SUMO's adaptLeaveSpeed: capped at the speed it can follow the vehicle ahead with, and the leave time at the mean of arrival and leave speeds, as MSLink::getLeaveTime; measured and not kept: docs/fidelity.md)
     foe_arrival: str = "current"  # when an approaching priority foe reaches its line: 'current' (at its current speed; foes below 1 m/s not counted) | 'accelerating' (accelerating towards its desired speed, so slow and starting foes count, as SUMO's arrival estimate; measured and not kept: docs/fidelity.md)
     inside_foes: str = "hold"  # a foe inside the junction short of the crossing point: 'hold' (it holds a vehicle at its line until it clears) | 'follow' (SUMO's internal-lane leaders: the vehicle enters and brakes for it inside, following it or halting short of the crossing point; docs/fidelity.md)
+    foe_visibility: float = 0.0  # m: on a link that yields, a vehicle farther than this from its line approaches as if to halt there even when its way is free (SUMO's foe visibility distance, 4.5 m unless the net sets one); 0 (default) disables it (docs/fidelity.md)
     conflict_timing: str = "timed"  # what an entry conflict counts: 'occupancy' (a foe inside short of the crossing point and a threat there; before engine revision 9) | 'timed' (such a foe that is still there when the entering vehicle could first reach the point)
     time_to_impatience: float = 0.0  # s stood still (speed < waiting_speed, without a break) after which a yielding vehicle is fully impatient, as SUMO's --time-to-impatience (SUMO's default and the SUMO backend's: 300); 0 (default) disables it: with it the light engine lets side roads through where SUMO holds them (docs/fidelity.md)
     approach_horizon: float = 200.0  # m: vehicles farther from a link are not counted as approaching it (at 19 m/s: 10 s, more than a minor-road vehicle needs to clear two major streams)
@@ -53,6 +54,9 @@ class EngineConfig:
             raise ValueError(f"engine config: leave_speed must be 'free' or 'follow', got {self.leave_speed!r}")
         if self.foe_arrival not in ("current", "accelerating"):
             raise ValueError(f"engine config: foe_arrival must be 'current' or 'accelerating', got {self.foe_arrival!r}")
+        if not (isinstance(self.foe_visibility, (int, float)) and 0 <= self.foe_visibility <= 100):
+            raise ValueError(f"engine config: foe_visibility must be a distance in [0, 100] m (0 disables it), "
+                             f"got {self.foe_visibility!r}")
         if self.inside_foes not in ("hold", "follow"):
             raise ValueError(f"engine config: inside_foes must be 'hold' or 'follow', got {self.inside_foes!r}")
         if self.conflict_timing not in ("occupancy", "timed"):

@@ -22,7 +22,7 @@ import numpy as np
 
 from ..demand import Departures
 from ..network.intersections import Intersections
-from ..network.lanegraph import SIG_OFF, LaneGraph
+from ..network.lanegraph import SIG_GREEN_MINOR, SIG_OFF, LaneGraph
 from ..network.routes import CompiledRoutes
 from ..semantics import GO, STOP
 from .config import EngineConfig
@@ -126,6 +126,10 @@ class Engine:
         # never hear Go)
         self._lane_in_controlled = g.lane_internal & (
             self._link_ctrl[np.maximum(g.lane_link, 0)] >= 0 if g.n_links else np.zeros(g.n_lanes, bool))
+        # links that yield at their line to some foe (SUMO's minor links, foe_visibility)
+        owner = np.repeat(np.arange(g.n_links), np.diff(g.foe_ptr))
+        self._link_minor = np.zeros(g.n_links, bool)
+        self._link_minor[owner[g.foe_yield & (g.foe_cross_self < self._link_wait[owner])]] = True
         # right of way's static tables and rule parameters (kernels.junction_blocked)
         self._junction_tables = JunctionTables(
             self._link_ctrl, self._wait_lane, self._link_wait, g.link_length, g.lane_link, g.lane_link_offset,
@@ -357,6 +361,18 @@ class Engine:
                                                      at_wait, exit_all, fv, app_link, app_dist, lane_rear,
                                                      lane_rear_speed)
             np.minimum.at(stop_dist, fi[e_row[blocked]], d_stop[blocked])
+            if c.foe_visibility > 0:
+                # SUMO (MSVehicle::processLinkApproaches): on a link that yields, a vehicle
+                # farther than the foe visibility distance from its line approaches as if to
+                # halt there, even when its way is free; it commits only within that distance
+                lv = fv[rows]
+                sig = self._link_signals()[link]
+                vv = self.speed[lv]
+                far = (np.where(sig < 0, self._link_minor[link], sig == SIG_GREEN_MINOR) & ~blocked[:n_line]
+                       & (d_line > c.foe_visibility) & (vv * vv / (2.0 * self.decel[lv]) <= d_line + 0.5))
+                if self._rv_mode:  # an RV's Go (or a forced commit) overrides it, as every yield duty
+                    far &= ~(self.is_rv[lv] & ((self.rv_cmd[lv] == GO) | self.committed[lv]) & (self._link_ctrl[link] >= 0))
+                np.minimum.at(stop_dist, fi[rows[far]], d_line[far])
             entries_forced = np.unique(fv[e_row[forced]])
             self.forced_now = entries_forced
             self.committed[entries_forced] = True

@@ -649,7 +649,8 @@ def junction_blocked(decisions, approaches, link_sig, lane_rear, lane_rear_speed
     at the line; a major green lets it go unless a foe inside the junction is a threat
     short of the crossing point (not a foe that has a major green too: SUMO's ``G`` does
     not wait for anything, so a plan that gives two foe streams ``G`` at once lets both
-    in, as SUMO does); otherwise (minor green, no signal) it also yields to a
+    in, as SUMO does; with ``inside_follow`` foes inside do not hold it at a line: it
+    enters and brakes for them as junction leaders, :func:`link_leaders`); otherwise (minor green, no signal) it also yields to a
     priority foe that arrives at its line (foes held by a red are not counted) less than
     ``gap_acceptance`` s after this vehicle, accelerating from its speed, has left the link
     part it decides for (``clear_link``, SUMO's rule: the whole link, or up to the wait
