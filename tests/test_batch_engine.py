@@ -76,9 +76,9 @@ def test_grid_rvs_identical_per_copy():
 
 def test_grid_junction_leaders_identical_per_copy():
     # inside_foes="follow" reads the junction entry times (a per-vehicle array) and the
-    # foes inside: both per copy
+    # foes inside, foe_visibility the links' yield duties: all per copy
     out = _compare("grid-2x2", "rv", 300.0, [5, 6], [0.6, 0.0], [1.0, 1.3], inside_foes="follow",
-                   leave_speed="follow")
+                   leave_speed="follow", foe_visibility=4.5)
     assert all(m["passages"] > 0 for m in out)
 
 
