@@ -423,9 +423,17 @@ class Engine:
             r0 = r0[d_line[r0] < v0r * dt + v0r * v0r / (2.0 * self.decel[fv[rows[r0]]]) + 2.0]
             s_row = np.r_[ii, fi[rows[r0]]]
             s_veh = act[s_row]
+            s_link = np.r_[i_link, link[r0]].astype(np.int64)
+            s_front = np.r_[i_front, -d_line[r0]]
+            if self._rv_mode:
+                # an RV on Go disregards right of way inside its junction too (the SUMO
+                # backend's speed mode 39): it brakes for no junction leader there
+                go = self.entered_go[s_veh] | (self.is_rv[s_veh] & ((self.rv_cmd[s_veh] == GO) | self.committed[s_veh])
+                                               & (self._link_ctrl[s_link] >= 0))
+                s_row, s_veh, s_link, s_front = s_row[~go], s_veh[~go], s_link[~go], s_front[~go]
             mem_ptr, members = link_members(act, self.lane, g.lane_internal, g.lane_link, g.n_links)
             p_sub, p_gap, p_lead, p_halt = link_leaders(
-                s_veh, np.r_[i_link, link[r0]].astype(np.int64), np.r_[i_front, -d_line[r0]], self.lane, self.pos,
+                s_veh, s_link, s_front, self.lane, self.pos,
                 self.speed, self.length, g.lane_link_offset, g.lane_link, self._link_wait, self.entered_go,
                 c.waiting_speed, self.link_entry, mem_ptr, members, g.foe_ptr, g.foe_link, g.foe_cross_self,
                 g.foe_cross_other)
