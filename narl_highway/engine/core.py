@@ -22,14 +22,14 @@ import numpy as np
 
 from ..demand import Departures
 from ..network.intersections import Intersections
-from ..network.lanegraph import SIG_OFF, LaneGraph
+from ..network.lanegraph import SIG_GREEN_MINOR, SIG_OFF, LaneGraph
 from ..network.routes import CompiledRoutes
 from ..semantics import GO, STOP
 from .config import EngineConfig
 from .idm import csr_expand, idm_acceleration
 from .kernels import (Approaches, JunctionDecisions, JunctionRules, JunctionTables, VehicleState, entry_conflicts,
-                      insert_vehicles, junction_blocked, lane_rear_space, link_members, lookahead, merge_leaders,
-                      reach_table, tl_phases, transitions)
+                      insert_vehicles, junction_blocked, lane_rear_space, link_leaders, link_members, lookahead,
+                      merge_leaders, reach_table, tl_phases, transitions)
 from .invariants import StepSnapshot, check_step
 from .metrics import MetricsRecorder
 
@@ -88,6 +88,7 @@ class Engine:
         self.hold = np.zeros(n)  # s held stopped under a Stop command in the current zone
         self.rv_conflict = np.zeros(n, bool)  # set on entering a junction with a conflict
         self.entered_go = np.zeros(n, bool)  # RV inside a controlled junction it entered on Go
+        self.link_entry = np.full(n, _INF)  # s: when the vehicle entered its last junction link (junction leaders)
         # lane a vehicle inside a junction will leave it onto (chosen as it enters); on a
         # normal lane, the choice its look-ahead made for the next junction (-1: none)
         self.exit_target = np.full(n, -1, np.int32)
@@ -126,6 +127,10 @@ class Engine:
         # never hear Go)
         self._lane_in_controlled = g.lane_internal & (
             self._link_ctrl[np.maximum(g.lane_link, 0)] >= 0 if g.n_links else np.zeros(g.n_lanes, bool))
+        # links that yield at their line to some foe (SUMO's minor links, foe_visibility)
+        owner = np.repeat(np.arange(g.n_links), np.diff(g.foe_ptr))
+        self._link_minor = np.zeros(g.n_links, bool)
+        self._link_minor[owner[g.foe_yield & (g.foe_cross_self < self._link_wait[owner])]] = True
         # right of way's static tables and rule parameters (kernels.junction_blocked)
         self._junction_tables = JunctionTables(
             self._link_ctrl, self._wait_lane, self._link_wait, g.link_length, g.lane_link, g.lane_link_offset,
@@ -133,7 +138,7 @@ class Engine:
         self._junction_rules = JunctionRules(
             float(self.dt), float(c.gap_acceptance), float(c.approach_horizon), bool(c.keep_clear), self._rv_mode,
             float(c.waiting_speed), c.yield_clearance == "link", float(c.time_to_impatience),
-            c.leave_speed == "follow", c.foe_arrival == "accelerating")
+            c.leave_speed == "follow", c.foe_arrival == "accelerating", c.inside_foes == "follow")
         self.metrics = MetricsRecorder(self)
         self.forced_now = np.zeros(0, np.int64)  # vehicles that made a forced commit in the last step
         self._requests = np.zeros(0, np.int64)
@@ -356,6 +361,18 @@ class Engine:
                                                      at_wait, exit_all, fv, app_link, app_dist, lane_rear,
                                                      lane_rear_speed)
             np.minimum.at(stop_dist, fi[e_row[blocked]], d_stop[blocked])
+            if c.foe_visibility > 0:
+                # SUMO (MSVehicle::processLinkApproaches): on a link that yields, a vehicle
+                # farther than the foe visibility distance from its line approaches as if to
+                # halt there, even when its way is free; it commits only within that distance
+                lv = fv[rows]
+                sig = self._link_signals()[link]
+                vv = self.speed[lv]
+                far = (np.where(sig < 0, self._link_minor[link], sig == SIG_GREEN_MINOR) & ~blocked[:n_line]
+                       & (d_line > c.foe_visibility) & (vv * vv / (2.0 * self.decel[lv]) <= d_line + 0.5))
+                if self._rv_mode:  # an RV's Go (or a forced commit) overrides it, as every yield duty
+                    far &= ~(self.is_rv[lv] & ((self.rv_cmd[lv] == GO) | self.committed[lv]) & (self._link_ctrl[link] >= 0))
+                np.minimum.at(stop_dist, fi[rows[far]], d_line[far])
             entries_forced = np.unique(fv[e_row[forced]])
             self.forced_now = entries_forced
             self.committed[entries_forced] = True
@@ -397,6 +414,37 @@ class Engine:
             # event, counted by _transitions)
             reach = np.maximum(v - self.emergency[act] * dt, 0.0) * dt
             np.minimum.at(hard_gap, r, np.maximum(m_hard[led], reach[r]))
+        # --- junction leaders (inside_foes="follow") ------------------------------------
+        if c.inside_foes == "follow" and (len(ii) or len(e_row)):
+            # subjects: every vehicle inside a junction, and each front vehicle free to enter
+            # its next link within its braking reach (SUMO looks that far ahead)
+            r0 = np.flatnonzero((slot_j == 0) & ~blocked[:n_line]) if len(e_row) else np.zeros(0, np.int64)
+            v0r = v[fi[rows[r0]]]
+            r0 = r0[d_line[r0] < v0r * dt + v0r * v0r / (2.0 * self.decel[fv[rows[r0]]]) + 2.0]
+            s_row = np.r_[ii, fi[rows[r0]]]
+            s_veh = act[s_row]
+            s_link = np.r_[i_link, link[r0]].astype(np.int64)
+            s_front = np.r_[i_front, -d_line[r0]]
+            if self._rv_mode:
+                # an RV on Go disregards right of way inside its junction too (the SUMO
+                # backend's speed mode 39): it brakes for no junction leader there
+                go = self.entered_go[s_veh] | (self.is_rv[s_veh] & ((self.rv_cmd[s_veh] == GO) | self.committed[s_veh])
+                                               & (self._link_ctrl[s_link] >= 0))
+                s_row, s_veh, s_link, s_front = s_row[~go], s_veh[~go], s_link[~go], s_front[~go]
+            mem_ptr, members = link_members(act, self.lane, g.lane_internal, g.lane_link, g.n_links)
+            p_sub, p_gap, p_lead, p_halt = link_leaders(
+                s_veh, s_link, s_front, self.lane, self.pos,
+                self.speed, self.length, g.lane_link_offset, g.lane_link, self._link_wait, self.entered_go,
+                c.waiting_speed, self.link_entry, mem_ptr, members, g.foe_ptr, g.foe_link, g.foe_cross_self,
+                g.foe_cross_other)
+            if len(p_sub):
+                r, mv = s_row[p_sub], s_veh[p_sub]
+                idm = (self.accel[mv], self.decel[mv], self.tau[mv], self.delta[mv], self.min_gap[mv])
+                a_follow = idm_acceleration(v[r], v0[r], p_gap, v[r] - p_lead, *idm)
+                a_halt = idm_acceleration(v[r], v0[r], p_halt + self.min_gap[mv], v[r], *idm)
+                np.minimum.at(a_merge, r, np.maximum(a_follow, a_halt))
+                reach = np.maximum(v[r] - self.emergency[mv] * dt, 0.0) * dt
+                np.minimum.at(hard_gap, r, np.maximum(np.maximum(p_gap, p_halt), reach))
         # --- IDM ----------------------------------------------------------------------
         line_gap = stop_dist - c.stop_line_margin + self.min_gap[act]
         use_line = line_gap < gap
@@ -481,6 +529,7 @@ class Engine:
                                    self.accel, self.config.conflict_timing == "timed")
         self.rv_conflict[veh] = conflict & self.is_rv[veh]
         self.entered_go[veh] = rv_go & (ctrl >= 0)
+        self.link_entry[veh] = self.time
         self.metrics.record_conflicts(junction, conflict, rv_go & conflict)
         # passages through controlled intersections
         x = self.xing[veh]
