@@ -73,9 +73,12 @@ def _parse(r: dict) -> None:
 
 
 def read_included(folder: str | Path, settings: dict) -> list[dict]:
-    """The rows of another sweep folder made with the same settings (a sweep split over
-    processes, one folder each, reported together)."""
+    """The rows of another sweep folder, or of a ``narl evaluate`` folder (its RV share and
+    the default zone), made with the same settings (a sweep split over processes, or the
+    runs of a table of record that the sweep need not make again)."""
     import json
+
+    from .frontier import read_folder
 
     folder = Path(folder)
     path = folder / "settings.json"
@@ -85,7 +88,7 @@ def read_included(folder: str | Path, settings: dict) -> list[dict]:
     diff = [k for k in settings if k != "checkpoints" and theirs.get(k) != settings[k]]
     if diff:
         raise ValueError(f"--include {folder} was made with other settings ({', '.join(diff)})")
-    return read_results_csv(folder / "results.csv", (*KEYS, *COLUMNS), _parse)
+    return read_folder(folder)
 
 
 def sweep(args: EvalArgs, rv_rates, zones, reference: str = "hv_signalized", progress: bool = True,
@@ -109,7 +112,7 @@ def sweep(args: EvalArgs, rv_rates, zones, reference: str = "hv_signalized", pro
     others = [r for f in include for r in read_included(f, {**settings, "engine_revision": ENGINE_REVISION})]
     check_settings(out, settings)
     rows = read_results_csv(csv_path, (*KEYS, *COLUMNS), _parse)
-    done = {tuple(r[k] for k in KEYS) for r in rows}
+    done = {tuple(r[k] for k in KEYS) for r in rows + others}  # an included run is not made again
     todo = [p for p in points(args, rv_rates, zones) if (p[0], p[3], args.backend, p[1], p[2]) not in done]
     fields = [*KEYS, *COLUMNS]
     for method, rate, zone, seed in tqdm(todo, desc="sweep", disable=not progress):
@@ -200,7 +203,8 @@ def main(argv=None) -> int:
     p.add_argument("--demand-scale", type=float, default=1.0)
     p.add_argument("--out-dir", default="runs/sweep")
     p.add_argument("--include", action="append", default=[],
-                   help="another sweep folder (same settings) whose rows join the table and plot; repeatable")
+                   help="another sweep or narl evaluate folder (same settings) whose runs join the table "
+                        "and plot and are not made again; repeatable")
     a = p.parse_args(argv)
     try:
         methods, plugins = parse_methods(a.methods)

@@ -1,0 +1,155 @@
+"""The frontier of evaluated controllers: waiting against passages and against collisions.
+
+    python -m narl_highway.agents.frontier runs/heldout-light runs/heldout-sumo runs/rv-sweep \\
+        --out docs/frontier
+
+Reads results folders of ``narl evaluate``, ``agents.sweep`` and ``agents.tune`` (each
+``results.csv`` beside its ``settings.json``), makes every (method, RV share, zone
+length) a point, the mean over its seeds, and draws one figure per backend,
+``<out>_<backend>.png``: mean waiting per passage against passages and against hard
+collisions. HV-Signalized (the target) and always-Go (the rule to beat) are marked.
+Prints the points as a markdown table. No point is better than another on waiting
+alone: a controller that lets fewer vehicles through waits less (fair accounting).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ..engine.config import DEFAULT_CONTROL_ZONE_LENGTH
+from ..plots import pyplot, save_png
+from ..results_folder import read_results_csv
+from .evaluate import BASELINES, COLUMNS, LABELS
+
+MARKED = {"hv_signalized": ("*", "black", 180), "always_go": ("s", "tab:red", 70)}
+
+
+def _parse(r: dict) -> None:
+    r["seed"] = int(r["seed"])
+    for k in COLUMNS:
+        r[k] = float(r[k])
+    for k in ("rv_rate", "zone"):
+        if k in r:
+            r[k] = float(r[k])
+
+
+def read_folder(folder: str | Path) -> list[dict]:
+    """The runs of one results folder, each with ``rv_rate`` and ``zone`` (an evaluate
+    folder records its RV share in settings.json, and its HV baselines have none; it and a
+    tune folder without a zone column ran at the default zone)."""
+    folder = Path(folder)
+    settings_path = folder / "settings.json"
+    if not settings_path.is_file():
+        raise FileNotFoundError(f"{folder}: no settings.json there (not a results folder of evaluate, sweep or tune)")
+    settings = json.loads(settings_path.read_text())
+    rows = read_results_csv(folder / "results.csv", ("method", "seed", "backend", *COLUMNS), _parse)
+    for r in rows:
+        if "rv_rate" not in r:
+            r["rv_rate"] = 0.0 if r["method"] in BASELINES else float(settings.get("rv_rate", 0.6))
+        r.setdefault("zone", float(DEFAULT_CONTROL_ZONE_LENGTH))
+    return [{k: r[k] for k in ("method", "seed", "backend", "rv_rate", "zone", *COLUMNS)} for r in rows]
+
+
+def read_folders(folders) -> list[dict]:
+    """The runs of several folders; a run found twice (same method, seed, backend, RV
+    share, zone) is kept once, from the first folder."""
+    seen, out = set(), []
+    for f in folders:
+        for r in read_folder(f):
+            key = (r["method"], r["seed"], r["backend"], r["rv_rate"], r["zone"])
+            if key not in seen:
+                seen.add(key)
+                out.append(r)
+    return out
+
+
+def frontier_points(rows: list[dict]) -> list[dict]:
+    """One point per (backend, method, RV share, zone): the means over its seeds."""
+    groups = sorted({(r["backend"], r["method"], r["rv_rate"], r["zone"]) for r in rows})
+    out = []
+    for backend, method, rate, zone in groups:
+        mine = [r for r in rows if (r["backend"], r["method"], r["rv_rate"], r["zone"]) == (backend, method, rate, zone)]
+        out.append({"backend": backend, "method": method, "rv_rate": rate, "zone": zone, "seeds": len(mine),
+                    **{k: float(np.mean([r[k] for r in mine])) for k in COLUMNS}})
+    return out
+
+
+def point_label(p: dict, zones: set) -> str:
+    name = LABELS.get(p["method"], p["method"]).replace(" (60% RV)", "")
+    if p["method"] not in BASELINES:
+        name += f" {p['rv_rate']:.0%}"
+    if len(zones) > 1:
+        name += f", {p['zone']:g} m"
+    return name
+
+
+def points_table(points: list[dict]) -> str:
+    lines = ["| backend | point | seeds | waiting s | passages | arrived | ins. queue | TTS veh-h | conflicts | "
+             "collisions | forced |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    zones = {p["zone"] for p in points}
+    for p in points:
+        lines.append(f"| {p['backend']} | {point_label(p, zones)} | {p['seeds']} | {p['mean_waiting']:.2f} | "
+                     f"{p['passages']:,.0f} | {p['arrived']:,.0f} | {p['insertion_queue']:,.0f} | "
+                     f"{p['total_time_spent_h']:.1f} | {p['conflicts_controlled']:,.0f} | {p['collisions']:.1f} | "
+                     f"{p['forced_commits']:,.0f} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_frontier(points: list[dict], path: str | Path, title: str) -> Path:
+    """Waiting against passages and against collisions, every point of one backend."""
+    plt = pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(13, 5.5))
+    zones = {p["zone"] for p in points}
+    for ax, (key, label) in zip(axes, (("passages", "passages in window"), ("collisions", "hard collisions per run"))):
+        for p in points:
+            marker, color, size = MARKED.get(p["method"], ("o", None, 30))
+            ax.scatter([p[key]], [p["mean_waiting"]], marker=marker, color=color, s=size, zorder=3)
+            ax.annotate(point_label(p, zones), (p[key], p["mean_waiting"]), fontsize=7, xytext=(3, 3),
+                        textcoords="offset points")
+        ax.set_xlabel(label)
+        ax.set_ylabel("mean waiting per passage (s)")
+        ax.grid(alpha=0.3)
+    fig.suptitle(title + "\nbetter: lower and to the right (passages), lower and to the left (collisions); "
+                 "star HV-Signalized, square always-Go", fontsize=10)
+    return save_png(fig, path, dpi=110)
+
+
+def frontier(folders, out: str | Path) -> dict:
+    """Read ``folders``, write ``<out>_<backend>.png`` per backend; returns the points, the
+    table and the PNG paths."""
+    if not folders:
+        raise ValueError("no results folder given")
+    points = frontier_points(read_folders(folders))
+    if not points:
+        raise ValueError(f"no runs in {', '.join(map(str, folders))}")
+    out = Path(out)
+    pngs = []
+    for backend in sorted({p["backend"] for p in points}):
+        mine = [p for p in points if p["backend"] == backend]
+        n = sorted({p["seeds"] for p in mine})
+        seeds = f"{n[0]} seeds" if len(n) == 1 else f"{n[0]}-{n[-1]} seeds per point"
+        pngs.append(plot_frontier(mine, out.with_name(f"{out.name}_{backend}.png"), f"{backend}: {seeds}"))
+    return {"points": points, "table": points_table(points), "pngs": [str(p) for p in pngs]}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m narl_highway.agents.frontier", description=__doc__.split("\n\n")[0])
+    p.add_argument("folders", nargs="+", help="results folders of narl evaluate, agents.sweep or agents.tune")
+    p.add_argument("--out", default="runs/frontier", help="PNG path prefix: <out>_<backend>.png")
+    a = p.parse_args(argv)
+    try:
+        r = frontier(a.folders, a.out)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    print(r["table"])
+    print("plots " + ", ".join(r["pngs"]))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
