@@ -37,15 +37,23 @@ def _parse(r: dict) -> None:
             r[k] = float(r[k])
 
 
+#: what must agree between folders for their points to be compared (rv_rate and zone are per point)
+SAME = ("scenario", "duration", "measure_last", "demand_scale", "engine_revision")
+
+
+def folder_settings(folder: str | Path) -> dict:
+    path = Path(folder) / "settings.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"{folder}: no settings.json there (not a results folder of evaluate, sweep or tune)")
+    return json.loads(path.read_text())
+
+
 def read_folder(folder: str | Path) -> list[dict]:
     """The runs of one results folder, each with ``rv_rate`` and ``zone`` (an evaluate
     folder records its RV share in settings.json, and its HV baselines have none; it and a
     tune folder without a zone column ran at the default zone)."""
     folder = Path(folder)
-    settings_path = folder / "settings.json"
-    if not settings_path.is_file():
-        raise FileNotFoundError(f"{folder}: no settings.json there (not a results folder of evaluate, sweep or tune)")
-    settings = json.loads(settings_path.read_text())
+    settings = folder_settings(folder)
     rows = read_results_csv(folder / "results.csv", ("method", "seed", "backend", *COLUMNS), _parse)
     for r in rows:
         if "rv_rate" not in r:
@@ -56,9 +64,17 @@ def read_folder(folder: str | Path) -> list[dict]:
 
 def read_folders(folders) -> list[dict]:
     """The runs of several folders; a run found twice (same method, seed, backend, RV
-    share, zone) is kept once, from the first folder."""
+    share, zone) is kept once, from the first folder. Folders made under other settings
+    (another engine revision, window, demand) are refused: their points do not compare."""
     seen, out = set(), []
+    first = None
     for f in folders:
+        mine = {k: folder_settings(f).get(k, 1.0 if k == "demand_scale" else None) for k in SAME}
+        first = first or (f, mine)
+        diff = [k for k in SAME if mine[k] != first[1][k]]
+        if diff:
+            raise ValueError(f"{f} was made with other settings than {first[0]} ({', '.join(diff)}); "
+                             "their points do not compare")
         for r in read_folder(f):
             key = (r["method"], r["seed"], r["backend"], r["rv_rate"], r["zone"])
             if key not in seen:

@@ -53,3 +53,15 @@ def test_frontier_command_line_errors_are_one_line(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.startswith("error: ") and "no settings.json" in err
     assert not list(tmp_path.glob("f_*.png"))
+
+
+def test_folders_of_another_engine_revision_or_window_are_refused(folders, tmp_path):
+    import json
+    import shutil
+
+    other = tmp_path / "old"
+    shutil.copytree(folders / "eval", other)
+    settings = json.loads((other / "settings.json").read_text())
+    (other / "settings.json").write_text(json.dumps({**settings, "engine_revision": settings["engine_revision"] - 1}))
+    with pytest.raises(ValueError, match="other settings .*engine_revision"):
+        read_folders([folders / "eval", other])
