@@ -94,12 +94,14 @@ def frontier_points(rows: list[dict]) -> list[dict]:
     return out
 
 
-def point_label(p: dict, zones: set) -> str:
-    name = LABELS.get(p["method"], p["method"]).replace(" (60% RV)", "")
+def point_label(p: dict, zones: set, most_seeds: int = 0) -> str:
+    name = LABELS.get(p["method"], p["method"].replace("_", " ").capitalize()).replace(" (60% RV)", "")
     if p["method"] not in BASELINES:
         name += f" {p['rv_rate']:.0%}"
     if len(zones) > 1:
         name += f", {p['zone']:g} m"
+    if p["seeds"] < most_seeds:  # a mean over fewer seeds than the others: say so on the plot
+        name += f" (n={p['seeds']})"
     return name
 
 
@@ -116,16 +118,30 @@ def points_table(points: list[dict]) -> str:
 
 
 def plot_frontier(points: list[dict], path: str | Path, title: str) -> Path:
-    """Waiting against passages and against collisions, every point of one backend."""
+    """Waiting against passages and against collisions, every point of one backend; one
+    colour per method, its RV shares joined in order (thin line)."""
     plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(13, 5.5))
     zones = {p["zone"] for p in points}
+    most = max(p["seeds"] for p in points)
+    methods = sorted({p["method"] for p in points})
+    cycle = [c for c in plt.rcParams["axes.prop_cycle"].by_key()["color"] if c != "#d62728"]  # red: always-Go
+    others = [m for m in methods if m not in MARKED]
+    colors = {m: MARKED[m][1] if m in MARKED else cycle[others.index(m) % len(cycle)] for m in methods}
     for ax, (key, label) in zip(axes, (("passages", "passages in window"), ("collisions", "hard collisions per run"))):
+        for m in methods:
+            for zone in sorted(zones):
+                line = sorted((p for p in points if p["method"] == m and p["zone"] == zone), key=lambda p: p["rv_rate"])
+                if len(line) > 1:
+                    ax.plot([p[key] for p in line], [p["mean_waiting"] for p in line], color=colors[m], lw=0.7,
+                            alpha=0.5)
         for p in points:
-            marker, color, size = MARKED.get(p["method"], ("o", None, 30))
-            ax.scatter([p[key]], [p["mean_waiting"]], marker=marker, color=color, s=size, zorder=3)
-            ax.annotate(point_label(p, zones), (p[key], p["mean_waiting"]), fontsize=7, xytext=(3, 3),
+            marker, _, size = MARKED.get(p["method"], ("o", None, 30))
+            ax.scatter([p[key]], [p["mean_waiting"]], marker=marker, color=colors[p["method"]], s=size, zorder=3)
+            ax.annotate(point_label(p, zones, most), (p[key], p["mean_waiting"]), fontsize=7, xytext=(3, 3),
                         textcoords="offset points")
+        if key == "collisions":
+            ax.set_xscale("symlog", linthresh=10)  # 100 % always-Go has 10-20x the others' collisions
         ax.set_xlabel(label)
         ax.set_ylabel("mean waiting per passage (s)")
         ax.grid(alpha=0.3)
