@@ -125,7 +125,9 @@ def plot_frontier(points: list[dict], path: str | Path, title: str) -> Path:
     zones = {p["zone"] for p in points}
     most = max(p["seeds"] for p in points)
     methods = sorted({p["method"] for p in points})
-    cycle = [c for c in plt.rcParams["axes.prop_cycle"].by_key()["color"] if c != "#d62728"]  # red: always-Go
+    from matplotlib.colors import to_hex
+
+    cycle = [c for c in plt.rcParams["axes.prop_cycle"].by_key()["color"] if to_hex(c) != "#d62728"]  # always-Go's
     others = [m for m in methods if m not in MARKED]
     colors = {m: MARKED[m][1] if m in MARKED else cycle[others.index(m) % len(cycle)] for m in methods}
     for ax, (key, label) in zip(axes, (("passages", "passages in window"), ("collisions", "hard collisions per run"))):
