@@ -52,6 +52,7 @@ def rolling(values: np.ndarray, window: int) -> np.ndarray:
 
 def plot_curves(runs: dict[str, dict], out: str | Path, window: int = 5) -> Path:
     plt = pyplot()
+    from matplotlib.ticker import EngFormatter
     fig, axes = plt.subplots(1, len(PANELS), figsize=(11, 4))
     for ax, (key, label) in zip(axes, PANELS):
         for name, curves in runs.items():
@@ -60,6 +61,7 @@ def plot_curves(runs: dict[str, dict], out: str | Path, window: int = 5) -> Path
                 ax.plot(x, y, alpha=0.25)
                 ax.plot(x, rolling(y, window), label=name, color=ax.lines[-1].get_color())
         ax.set_xlabel("RV transitions stored")
+        ax.xaxis.set_major_formatter(EngFormatter())  # 200k, not 200000 (labels overlap otherwise)
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
     axes[0].legend()
