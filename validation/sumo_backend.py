@@ -226,7 +226,6 @@ class SumoEngine(Engine):
         self._edge_names = g.edge_ids.tolist()
         n = len(departures)
         self._sent_cmd = np.full(n, NO_COMMAND, np.int8)  # last command translated into SUMO
-        self._holding = np.zeros(n, bool)  # a hold (setStop) of ours is scheduled or held: a Go must release it
         self._go_until_k = np.full(n, -1, np.int32)  # speed mode 39 until k exceeds this (-1: mode 31)
         self._in_teleport = np.zeros(n, bool)
         # links by (from lane, to lane), and a canonical link per route junction (flat index)
@@ -496,7 +495,6 @@ class SumoEngine(Engine):
             self.speed[arrived] = 0.0
             self._go_until_k[arrived] = -1
             self._sent_cmd[arrived] = NO_COMMAND
-            self._holding[arrived] = False
         # -- entries: link of each, in rounds (a vehicle that crossed two junctions in one step
         #    enters the first one in round 0, the second one in round 1) -------------------------
         ent_v, ent_j, ent_link = [], [], []
@@ -539,9 +537,7 @@ class SumoEngine(Engine):
             # a command holds until the RV enters the junction it was given for (the engine
             # resets it there): only then is it no longer in SUMO either; a zone can span a
             # small uncontrolled junction, where an RV's Stop (and its hold) stays in force
-            done = ev[self.rv_cmd[ev] == NO_COMMAND]
-            self._sent_cmd[done] = NO_COMMAND
-            self._holding[done] = False
+            self._sent_cmd[ev[self.rv_cmd[ev] == NO_COMMAND]] = NO_COMMAND
         # -- RVs released with speed mode 39: back to 31 on the edge after the junction ----------
         if self._rv_mode:
             fast = np.flatnonzero(self._go_until_k >= 0)
@@ -609,14 +605,11 @@ class SumoEngine(Engine):
                     if self._go_until_k[v] >= 0:
                         self._sim.vehicle.setSpeedMode(vid, SPEED_MODE_DEFAULT)
                         self._go_until_k[v] = -1
-                    if self._set_stop(v, vid):
-                        self._holding[v] = True
-                    else:
+                    if not self._set_stop(v, vid):
                         self._commit(v, vid)
                 elif cmd == GO:
-                    if old == STOP or self._holding[v]:
+                    if old == STOP:
                         self._release(vid)
-                        self._holding[v] = False
                     self._go(v, vid)
             except SumoSimulationError:
                 raise
