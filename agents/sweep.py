@@ -2,6 +2,8 @@
 
     python -m narl_highway.agents.sweep --rv-rates 0.2,0.4,0.6,0.8,1.0 --runs 10 \\
         --methods hv_signalized,fcfs,always_go,gap=examples/gap_reservation.py:GapReservation
+    python -m narl_highway.agents.sweep --methods hv_signalized,always_go,narl \\
+        --checkpoint narl=checkpoints/colorado_narl.pt --rv-rates 0.2,0.4,0.6,0.8,1.0
 
 Every method runs on every seed at every point (RV share x zone length), with the same
 window and fair-accounting columns as ``narl evaluate``. An HV baseline has no RVs, so
@@ -23,7 +25,7 @@ import numpy as np
 from ..engine.config import DEFAULT_CONTROL_ZONE_LENGTH
 from ..fileio import atomic_write_csv, atomic_write_text
 from ..plots import pyplot, save_png
-from ..results_folder import ENGINE_REVISION, check_settings, read_results_csv
+from ..results_folder import ENGINE_REVISION, check_settings, checkpoint_digests, read_results_csv
 from .evaluate import COLUMNS, LABELS, EvalArgs, method_controller, parse_methods, plugin_digests
 from .paired import by_seed, paired_difference
 
@@ -108,7 +110,9 @@ def sweep(args: EvalArgs, rv_rates, zones, reference: str = "hv_signalized", pro
     csv_path = out / "results.csv"
     # rv_rate and zone are per row: one folder takes more of them later (resumable)
     settings = {"scenario": args.scenario, "duration": args.duration, "measure_last": args.measure_last,
-                "demand_scale": args.demand_scale, "checkpoints": plugin_digests(args)}
+                "demand_scale": args.demand_scale,
+                "checkpoints": {**checkpoint_digests({m: p for m, p in args.checkpoints.items() if m in args.methods}),
+                                **plugin_digests(args)}}
     others = [r for f in include for r in read_included(f, {**settings, "engine_revision": ENGINE_REVISION})]
     check_settings(out, settings)
     rows = read_results_csv(csv_path, (*KEYS, *COLUMNS), _parse)
@@ -202,13 +206,22 @@ def main(argv=None) -> int:
     p.add_argument("--measure-last", type=float, default=1000.0)
     p.add_argument("--demand-scale", type=float, default=1.0)
     p.add_argument("--out-dir", default="runs/sweep")
+    p.add_argument("--checkpoint", action="append", default=[], metavar="METHOD=PATH",
+                   help="as narl evaluate --checkpoint: a trained policy for local_rl or narl; repeatable")
     p.add_argument("--include", action="append", default=[],
                    help="another sweep or narl evaluate folder (same settings) whose runs join the table "
                         "and plot and are not made again; repeatable")
     a = p.parse_args(argv)
     try:
         methods, plugins = parse_methods(a.methods)
+        checkpoints = {}
+        for item in a.checkpoint:
+            name, sep, path = item.partition("=")
+            if not sep or not name or not path:
+                raise ValueError(f"--checkpoint takes METHOD=PATH, got {item!r}")
+            checkpoints[name] = path
         args = EvalArgs(scenario=a.scenario, backend=a.backend, methods=methods, plugins=plugins, runs=a.runs,
+                        checkpoints=checkpoints,
                         first_seed=a.first_seed, duration=a.duration, measure_last=a.measure_last,
                         demand_scale=a.demand_scale, out_dir=a.out_dir)
         r = sweep(args, _floats(a.rv_rates, "rv-rates"), _floats(a.zone_lengths, "zone-lengths"), a.reference,

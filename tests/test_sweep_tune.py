@@ -89,3 +89,29 @@ def test_a_sweep_split_over_folders_is_reported_together(tmp_path):
     with pytest.raises(ValueError, match="other settings"):
         sweep(_args(tmp_path, methods=("always_go",), runs=1, duration=100.0, out_dir=str(tmp_path / "c")),
               [1.0], [30.0], reference="always_go", progress=False, include=[str(tmp_path / "a")])
+
+
+def test_sweep_runs_a_trained_policy_given_by_checkpoint_and_pins_its_digest(tmp_path, one_torch_thread):
+    from narl_highway.agents.config import RainbowConfig
+    from narl_highway.agents.rainbow import RainbowAgent
+    from narl_highway.agents.train import TrainArgs, checkpoint_metadata, make_env
+
+    targs = TrainArgs(scenario="grid-1x1", policy="narl", duration=120.0, env={"warmup": 30.0})
+    env = make_env(targs)
+    agent = RainbowAgent(env.obs_dim, 2, RainbowConfig(hidden_sizes=(32, 32, 32), device="cpu"), seed=0)
+    ckpt = agent.save(tmp_path / "narl.pt", metadata=checkpoint_metadata(env, targs))
+    env.close()
+    out = tmp_path / "s"
+    common = ["--scenario", "grid-1x1", "--methods", "hv_signalized,narl", "--rv-rates", "0.5,1.0", "--runs", "1",
+              "--duration", "120", "--measure-last", "80", "--out-dir", str(out)]
+    assert sweep_main([*common, "--checkpoint", f"narl={ckpt}"]) == 0
+    rows = (out / "results.csv").read_text().strip().splitlines()[1:]
+    assert sorted(r.split(",")[0] for r in rows) == ["hv_signalized", "narl", "narl"]
+    assert "NARL" in (out / "sweep_light.md").read_text()
+    # another checkpoint under the same name does not resume into the same folder
+    agent2 = RainbowAgent(env.obs_dim, 2, RainbowConfig(hidden_sizes=(32, 32, 32), device="cpu"), seed=1)
+    other = agent2.save(tmp_path / "other.pt", metadata=checkpoint_metadata(env, targs))
+    assert sweep_main([*common, "--checkpoint", f"narl={other}"]) == 1
+    assert sweep_main([*common, "--checkpoint", "narl"]) == 1  # not METHOD=PATH
+    assert sweep_main([*common[:-2], "--out-dir", str(tmp_path / "t")]) == 1  # narl without a checkpoint
+    assert not (tmp_path / "t" / "results.csv").exists()
