@@ -30,11 +30,12 @@ def straight_road(tmp: Path, segments: int = 3, length: float = 400.0, speed: fl
     return out
 
 
-def cross(tmp: Path, tls: bool, arm: float = 200.0, speed: float = 13.89, red_for: str | None = None) -> Path:
-    """A single 4-way intersection (node B1) with 200 m arms; with or without a signal."""
-    out = tmp / f"cross_{'tls' if tls else 'prio'}.net.xml"
+def cross(tmp: Path, tls: bool, arm: float = 200.0, speed: float = 13.89, red_for: str | None = None,
+          lanes: int = 1) -> Path:
+    """A single 4-way intersection (node B1) with 200 m arms of ``lanes`` lanes; with or without a signal."""
+    out = tmp / f"cross_{'tls' if tls else 'prio'}{'' if lanes == 1 else f'_{lanes}l'}.net.xml"
     args = [_tool("netgenerate"), "--grid", "--grid.number", "3", "--grid.length", str(arm), "--default.speed", str(speed),
-            "--no-turnarounds", "true", "-o", str(out)]
+            "--no-turnarounds", "true", "--default.lanenumber", str(lanes), "-o", str(out)]
     if tls:
         args += ["--tls.set", "B1", "--tls.default-type", "static"]
     subprocess.run(args, check=True, capture_output=True)

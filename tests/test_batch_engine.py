@@ -82,6 +82,13 @@ def test_grid_junction_leaders_identical_per_copy():
     assert all(m["passages"] > 0 for m in out)
 
 
+def test_grid_lane_changes_identical_per_copy():
+    # lane_change="pass_standing" looks at each lane's neighbours on its edge: per copy
+    out = _compare("grid-2x2", "rv", 300.0, [5, 6], [0.6, 0.0], [1.0, 1.3], foe_visibility=4.5,
+                   lane_change="pass_standing")
+    assert all(m["passages"] > 0 for m in out)
+
+
 def test_grid_non_dyadic_step_identical_per_copy():
     # 0.2 s is no binary fraction: zone clocks are inexact and their per-copy means take the np.mean path
     _compare("grid-2x2", "signal", 60.0, [0, 1], [0.5, 0.5], [2.0, 2.0], step_length=0.2)

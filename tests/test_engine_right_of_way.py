@@ -353,3 +353,49 @@ def test_a_yielding_vehicle_approaches_slowly_until_it_sees_the_foes(tmp_path):
     assert _entry_speed(sc, 2) == _entry_speed(sc, 2, foe_visibility=4.5)
     with pytest.raises(ValueError, match="foe_visibility"):
         make_engine(sc, duration=10.0, junction_mode="priority", foe_visibility=-1.0)
+
+
+def _queued_behind_a_yielding_vehicle(tmp_path, **config):
+    """Two minor-road vehicles (A, then B) on one lane of a 2-lane arm, a priority stream
+    every 4 s holding A at its line. Per step while both are on normal lanes: (A's lane,
+    A's speed, B's lane, B's distance to the line); and the engine."""
+    from tests.nets import cross, single_route_demand
+    from narl_highway.scenario import Scenario
+
+    net = cross(tmp_path, tls=False, lanes=2)
+    routes = [["A1B1", "B1C1"], ["B0B1", "B1B2"]]
+    sc = Scenario.from_net(net, single_route_demand(routes, 0.05), controlled=["B1"], unsignalized_net=net, name="x")
+    times = np.r_[4.0 * np.arange(25), 9.0, 11.0]
+    order = np.argsort(times, kind="stable")
+    route = np.r_[np.ones(25, np.int32), 0, 0][order]
+    a, b = (int(np.flatnonzero(order == i)[0]) for i in (25, 26))
+    dep = Departures(time=times[order], route=route, is_rv=np.zeros(27, bool), routes=sc.demand.routes,
+                     route_ids=sc.demand.route_ids, duration=120.0)
+    eng = make_engine(sc, departures=dep, duration=120.0, junction_mode="priority", check_invariants=True, **config)
+    g = eng.graph
+    trace, placed = [], False
+    while not eng.done:
+        eng.step()
+        if not placed and eng.lane[b] >= 0:
+            # B was given the free lane on insertion: put it on A's lane, as a vehicle
+            # that came in behind A there
+            eng.lane[b], placed = eng.lane[a], True
+        if eng.lane[a] >= 0 and eng.lane[b] >= 0 and not g.lane_internal[eng.lane[a]]:
+            trace.append((int(eng.lane[a]), float(eng.speed[a]), int(eng.lane[b]),
+                          float(g.lane_length[eng.lane[b]] - eng.pos[b])))
+    return trace, eng
+
+
+def test_a_vehicle_queued_behind_one_waiting_at_a_yielding_line_passes_it_on_the_free_lane(tmp_path):
+    # SUMO's speed-gain lane change (LC2013): a vehicle queued behind one that waits at a
+    # yielding line moves to the free neighbouring lane that goes its way and reaches the
+    # line beside it. lane_change='none' (default) keeps it on its lane behind the first
+    kept, e_kept = _queued_behind_a_yielding_vehicle(tmp_path)
+    passed, e_pass = _queued_behind_a_yielding_vehicle(tmp_path, lane_change="pass_standing")
+    first_waits = [(l0, l1, d1) for l0, v0, l1, d1 in kept if v0 < 0.1]
+    assert first_waits and all(l1 == l0 and d1 > 5.0 for l0, l1, d1 in first_waits)
+    assert e_kept.lane_changes == 0
+    beside = [d1 for l0, v0, l1, d1 in passed if v0 < 0.1 and l1 != l0]
+    assert e_pass.lane_changes >= 1 and beside and min(beside) < 1.0
+    with pytest.raises(ValueError, match="lane_change"):
+        make_engine("grid-2x2", duration=10.0, junction_mode="priority", lane_change="overtake")

@@ -27,6 +27,7 @@ from ..network.routes import CompiledRoutes
 from ..semantics import GO, STOP
 from .config import EngineConfig
 from .idm import csr_expand, idm_acceleration
+from .lanechange import pass_standing
 from .kernels import (Approaches, JunctionDecisions, JunctionRules, JunctionTables, VehicleState, entry_conflicts,
                       insert_vehicles, junction_blocked, lane_rear_space, link_leaders, link_members, lookahead,
                       merge_leaders, reach_table, tl_phases, transitions)
@@ -108,6 +109,12 @@ class Engine:
         # -- static lookups ---------------------------------------------------------------
         g = graph
         self._reach = reach_table(routes.edge_ptr, routes.edges, g, c.strategic_lookahead)  # for choose_lane
+        # each lane's index within its edge (lane_change='pass_standing' looks at the neighbours)
+        self._lane_slot = np.zeros(g.n_lanes, np.int64)
+        for e in range(g.n_edges):
+            lo, hi = g.edge_lane_ptr[e], g.edge_lane_ptr[e + 1]
+            self._lane_slot[g.edge_lanes[lo:hi]] = np.arange(hi - lo)
+        self.lane_changes = 0  # lane changes along an edge so far (lane_change='pass_standing')
         self._link_ctrl = inter.junction_ctrl[g.link_junction] if g.n_links else np.zeros(0, np.int32)
         self._rv_mode = c.junction_mode == "rv"
         self._signal_mode = c.junction_mode == "signal"
@@ -211,8 +218,22 @@ class Engine:
         this whole step with its own and publishes the entries in ``last_entries``."""
         self._insert()
         act = self.active
+        if len(act) and self.config.lane_change == "pass_standing":
+            self._pass_standing(act)
         if len(act):
             self._advance(act)
+
+    def _pass_standing(self, act: np.ndarray) -> None:
+        """lane_change='pass_standing' (an option): vehicles behind a standing leader move to
+        a free neighbouring lane (engine/lanechange.py)."""
+        g = self.graph
+        s_act = act[np.lexsort((self.pos[act], self.lane[act]))]
+        v, new = pass_standing(s_act, self.lane, self.pos, self.speed, self.length, self.min_gap, self.decel,
+                               self.route_base, self.route_len, self.k, g.lane_internal, g.lane_edge, g.lane_length,
+                               g.lane_passenger, self._lane_slot, g.edge_lane_ptr, g.edge_lanes, *self._reach,
+                               float(self.config.waiting_speed), float(self.dt))
+        self.lane[v] = new
+        self.lane_changes += len(v)
 
     def _apply_commands(self, vehicles, actions) -> None:
         vehicles = np.asarray(vehicles, dtype=np.int64).reshape(-1)
