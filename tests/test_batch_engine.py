@@ -83,9 +83,10 @@ def test_grid_junction_leaders_identical_per_copy():
 
 
 def test_grid_lane_changes_identical_per_copy():
-    # lane_change="pass_standing" looks at each lane's neighbours on its edge: per copy
+    # lane_change="pass_standing" looks at each lane's neighbours on its edge, and
+    # held_rv_approach="none" at each RV's command and line: per copy
     out = _compare("grid-2x2", "rv", 300.0, [5, 6], [0.6, 0.0], [1.0, 1.3], foe_visibility=4.5,
-                   lane_change="pass_standing")
+                   lane_change="pass_standing", held_rv_approach="none")
     assert all(m["passages"] > 0 for m in out)
 
 

@@ -399,3 +399,33 @@ def test_a_vehicle_queued_behind_one_waiting_at_a_yielding_line_passes_it_on_the
     assert e_pass.lane_changes >= 1 and beside and min(beside) < 1.0
     with pytest.raises(ValueError, match="lane_change"):
         make_engine("grid-2x2", duration=10.0, junction_mode="priority", lane_change="overtake")
+
+
+def _minor_entry_beside_a_held_rv(tmp_path, **config):
+    """A minor-road HV and a priority-road RV told Stop reach the junction together: the
+    time the HV enters, and the RV's speed then."""
+    sc = _prio_cross(tmp_path, 200.0)
+    dep = Departures(time=np.array([0.0, 0.0]), route=np.array([2, 0], np.int32), is_rv=np.array([True, False]),
+                     routes=sc.demand.routes, route_ids=sc.demand.route_ids, duration=60.0)
+    # a zone long enough for the Stop to come while the RV can still halt comfortably
+    eng = make_engine(sc, departures=dep, duration=60.0, junction_mode="rv", control_zone_length=120.0,
+                      check_invariants=True, **config)
+    g = eng.graph
+    while not eng.done:
+        asked = eng.decision_requests()["vehicle"]
+        eng.step(asked, np.zeros(len(asked), np.int8))  # every RV asked is told Stop
+        if eng.lane[1] >= 0 and g.lane_internal[eng.lane[1]]:
+            return eng.time, float(eng.speed[0])
+    raise AssertionError("the HV never entered")
+
+
+def test_an_rv_told_stop_is_no_approaching_foe_with_held_rv_approach_none(tmp_path):
+    # SUMO's vehicle with a stop ahead registers no approach beyond it
+    # (MSVehicle::planMoveInternal), so a foe does not yield to an RV braking for its
+    # hold; 'registered' (default) counts it by its speed until it is below 1 m/s
+    t_reg, v_reg = _minor_entry_beside_a_held_rv(tmp_path)
+    t_none, v_none = _minor_entry_beside_a_held_rv(tmp_path, held_rv_approach="none")
+    assert t_none < t_reg
+    assert v_none > 1.0 and v_reg <= 1.0  # it went while the held RV was still moving
+    with pytest.raises(ValueError, match="held_rv_approach"):
+        make_engine("grid-2x2", duration=10.0, junction_mode="rv", held_rv_approach="hide")

@@ -19,6 +19,7 @@ class EngineConfig:
     foe_arrival: str = "current"  # when an approaching priority foe reaches its line: 'current' (at its current speed; foes below 1 m/s not counted) | 'accelerating' (accelerating towards its desired speed, so slow and starting foes count, as SUMO's arrival estimate; measured and not kept: docs/fidelity.md)
     inside_foes: str = "hold"  # a foe inside the junction short of the crossing point: 'hold' (it holds a vehicle at its line until it clears) | 'follow' (SUMO's internal-lane leaders: the vehicle enters and brakes for it inside, following it or halting short of the crossing point; docs/fidelity.md)
     foe_visibility: float = 0.0  # m: on a link that yields, a vehicle farther than this from its line approaches as if to halt there even when its way is free (SUMO's foe visibility distance, 4.5 m unless the net sets one); 0 (default) disables it (docs/fidelity.md)
+    held_rv_approach: str = "registered"  # in rv mode, an RV told Stop as a foe of others: 'registered' (it counts as approaching its controlled link like any vehicle, by its speed) | 'none' (it approaches no link at or beyond its controlled line, as SUMO's vehicle with a stop ahead registers no approach beyond it: no foe yields to it until its Go; docs/fidelity.md)
     lane_change: str = "none"  # lane changes along an edge: 'none' (a vehicle keeps the lane it entered the edge on) | 'pass_standing' (a vehicle whose leader stands within 50 m moves to a free neighbouring lane that leads on as far, as SUMO's speed-gain change lets a queued vehicle pass one waiting at a yielding line; engine/lanechange.py, docs/fidelity.md)
     conflict_timing: str = "timed"  # what an entry conflict counts: 'occupancy' (a foe inside short of the crossing point and a threat there; before engine revision 9) | 'timed' (such a foe that is still there when the entering vehicle could first reach the point)
     time_to_impatience: float = 0.0  # s stood still (speed < waiting_speed, without a break) after which a yielding vehicle is fully impatient, as SUMO's --time-to-impatience (SUMO's default and the SUMO backend's: 300); 0 (default) disables it: with it the light engine lets side roads through where SUMO holds them (docs/fidelity.md)
@@ -60,6 +61,8 @@ class EngineConfig:
                              f"got {self.foe_visibility!r}")
         if self.inside_foes not in ("hold", "follow"):
             raise ValueError(f"engine config: inside_foes must be 'hold' or 'follow', got {self.inside_foes!r}")
+        if self.held_rv_approach not in ("registered", "none"):
+            raise ValueError(f"engine config: held_rv_approach must be 'registered' or 'none', got {self.held_rv_approach!r}")
         if self.lane_change not in ("none", "pass_standing"):
             raise ValueError(f"engine config: lane_change must be 'none' or 'pass_standing', got {self.lane_change!r}")
         if self.conflict_timing not in ("occupancy", "timed"):

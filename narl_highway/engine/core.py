@@ -379,8 +379,8 @@ class Engine:
             cross_hi = np.where(at_wait, _INF, wait_at)
             exit_all = np.r_[exit_to, g.link_to_lane[w_link]].astype(np.int64)
             blocked, forced = self._junction_blocked(act, fv[e_row], e_link, d_stop, d_link, cross_lo, cross_hi,
-                                                     at_wait, exit_all, fv, app_link, app_dist, lane_rear,
-                                                     lane_rear_speed)
+                                                     at_wait, exit_all, fv, self._foe_approaches(fv, app_link, app_dist),
+                                                     app_dist, lane_rear, lane_rear_speed)
             np.minimum.at(stop_dist, fi[e_row[blocked]], d_stop[blocked])
             if c.foe_visibility > 0:
                 # SUMO (MSVehicle::processLinkApproaches): on a link that yields, a vehicle
@@ -487,6 +487,22 @@ class Engine:
         self.pos[act] = pos + v_new * dt
         self.stand_time[act] = np.where(v_new < c.waiting_speed, self.stand_time[act] + dt, 0.0)
         self._transitions(act, rear_space)
+
+    def _foe_approaches(self, fv: np.ndarray, app_link: np.ndarray, app_dist: np.ndarray) -> np.ndarray:
+        """The links each front vehicle ``fv`` approaches as a foe of others (``app_link``,
+        -1 where it does not). With held_rv_approach='none' (an option) an RV told Stop
+        approaches no link at or beyond its controlled line: SUMO's vehicle with a stop
+        ahead looks no further (``MSVehicle::planMoveInternal``), so it registers no
+        approach there, and no foe yields to it until its Go."""
+        if self.config.held_rv_approach != "none" or not self._rv_mode:
+            return app_link
+        held = self.is_rv[fv] & (self.rv_cmd[fv] == STOP) & ~self.committed[fv]
+        if not held.any():
+            return app_link
+        out = app_link.copy()
+        line = self._line_distance(fv[held])
+        out[held] = np.where(app_dist[held] >= line[:, None] - 0.5, -1, app_link[held])
+        return out
 
     def _junction_blocked(self, act, veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exit_to, app_veh,
                           app_link, app_dist, lane_rear, lane_rear_speed):
