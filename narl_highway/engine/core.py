@@ -8,9 +8,10 @@ vehicles, junction decisions for those same vehicles, IDM, movement with lane
 transitions, and metric accumulation. There is no Python loop over vehicles and no
 all-pairs comparison.
 
-Simplifications against SUMO (docs/semantics.md): no lane changing on an edge: a
-vehicle picks, when it enters an edge, the lane with the most free space among those
-that connect to its next edge and lead on farthest along its route (up to
+Simplifications against SUMO (docs/semantics.md): no lane changing on an edge (but for
+the option ``lane_change="pass_standing"``, :mod:`.lanechange`): a vehicle picks, when
+it enters an edge, the lane with the most free space among those that connect to its
+next edge and lead on farthest along its route (up to
 ``strategic_lookahead`` m, :func:`.kernels.choose_lane`);
 vehicles decide at junction lines and, on links with an internal junction, at its wait
 point; right of way sees, for each lane-front vehicle, the first few junction links on
