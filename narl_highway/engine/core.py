@@ -8,9 +8,10 @@ vehicles, junction decisions for those same vehicles, IDM, movement with lane
 transitions, and metric accumulation. There is no Python loop over vehicles and no
 all-pairs comparison.
 
-Simplifications against SUMO (docs/semantics.md): no lane changing on an edge: a
-vehicle picks, when it enters an edge, the lane with the most free space among those
-that connect to its next edge and lead on farthest along its route (up to
+Simplifications against SUMO (docs/semantics.md): no lane changing on an edge (but for
+the option ``lane_change="pass_standing"``, :mod:`.lanechange`): a vehicle picks, when
+it enters an edge, the lane with the most free space among those that connect to its
+next edge and lead on farthest along its route (up to
 ``strategic_lookahead`` m, :func:`.kernels.choose_lane`);
 vehicles decide at junction lines and, on links with an internal junction, at its wait
 point; right of way sees, for each lane-front vehicle, the first few junction links on
@@ -27,6 +28,7 @@ from ..network.routes import CompiledRoutes
 from ..semantics import GO, STOP
 from .config import EngineConfig
 from .idm import csr_expand, idm_acceleration
+from .lanechange import pass_standing
 from .kernels import (Approaches, JunctionDecisions, JunctionRules, JunctionTables, VehicleState, entry_conflicts,
                       insert_vehicles, junction_blocked, lane_rear_space, link_leaders, link_members, lookahead,
                       merge_leaders, reach_table, tl_phases, transitions)
@@ -108,6 +110,12 @@ class Engine:
         # -- static lookups ---------------------------------------------------------------
         g = graph
         self._reach = reach_table(routes.edge_ptr, routes.edges, g, c.strategic_lookahead)  # for choose_lane
+        # each lane's index within its edge (lane_change='pass_standing' looks at the neighbours)
+        self._lane_slot = np.zeros(g.n_lanes, np.int64)
+        for e in range(g.n_edges):
+            lo, hi = g.edge_lane_ptr[e], g.edge_lane_ptr[e + 1]
+            self._lane_slot[g.edge_lanes[lo:hi]] = np.arange(hi - lo)
+        self.lane_changes = 0  # lane changes along an edge so far (lane_change='pass_standing')
         self._link_ctrl = inter.junction_ctrl[g.link_junction] if g.n_links else np.zeros(0, np.int32)
         self._rv_mode = c.junction_mode == "rv"
         self._signal_mode = c.junction_mode == "signal"
@@ -211,8 +219,22 @@ class Engine:
         this whole step with its own and publishes the entries in ``last_entries``."""
         self._insert()
         act = self.active
+        if len(act) and self.config.lane_change == "pass_standing":
+            self._pass_standing(act)
         if len(act):
             self._advance(act)
+
+    def _pass_standing(self, act: np.ndarray) -> None:
+        """lane_change='pass_standing' (an option): vehicles behind a standing leader move to
+        a free neighbouring lane (engine/lanechange.py)."""
+        g = self.graph
+        s_act = act[np.lexsort((self.pos[act], self.lane[act]))]
+        v, new = pass_standing(s_act, self.lane, self.pos, self.speed, self.length, self.min_gap, self.decel,
+                               self.route_base, self.route_len, self.k, g.lane_internal, g.lane_edge, g.lane_length,
+                               g.lane_passenger, self._lane_slot, g.edge_lane_ptr, g.edge_lanes, *self._reach,
+                               float(self.config.waiting_speed), float(self.dt))
+        self.lane[v] = new
+        self.lane_changes += len(v)
 
     def _apply_commands(self, vehicles, actions) -> None:
         vehicles = np.asarray(vehicles, dtype=np.int64).reshape(-1)
@@ -358,8 +380,8 @@ class Engine:
             cross_hi = np.where(at_wait, _INF, wait_at)
             exit_all = np.r_[exit_to, g.link_to_lane[w_link]].astype(np.int64)
             blocked, forced = self._junction_blocked(act, fv[e_row], e_link, d_stop, d_link, cross_lo, cross_hi,
-                                                     at_wait, exit_all, fv, app_link, app_dist, lane_rear,
-                                                     lane_rear_speed)
+                                                     at_wait, exit_all, fv, self._foe_approaches(fv, app_link, app_dist),
+                                                     app_dist, lane_rear, lane_rear_speed)
             np.minimum.at(stop_dist, fi[e_row[blocked]], d_stop[blocked])
             if c.foe_visibility > 0:
                 # SUMO (MSVehicle::processLinkApproaches): on a link that yields, a vehicle
@@ -466,6 +488,22 @@ class Engine:
         self.pos[act] = pos + v_new * dt
         self.stand_time[act] = np.where(v_new < c.waiting_speed, self.stand_time[act] + dt, 0.0)
         self._transitions(act, rear_space)
+
+    def _foe_approaches(self, fv: np.ndarray, app_link: np.ndarray, app_dist: np.ndarray) -> np.ndarray:
+        """The links each front vehicle ``fv`` approaches as a foe of others (``app_link``,
+        -1 where it does not). With held_rv_approach='none' (an option) an RV told Stop
+        approaches no link at or beyond its controlled line: SUMO's vehicle with a stop
+        ahead looks no further (``MSVehicle::planMoveInternal``), so it registers no
+        approach there, and no foe yields to it until its Go."""
+        if self.config.held_rv_approach != "none" or not self._rv_mode:
+            return app_link
+        held = self.is_rv[fv] & (self.rv_cmd[fv] == STOP) & ~self.committed[fv]
+        if not held.any():
+            return app_link
+        out = app_link.copy()
+        line = self._line_distance(fv[held])
+        out[held] = np.where(app_dist[held] >= line[:, None] - 0.5, -1, app_link[held])
+        return out
 
     def _junction_blocked(self, act, veh, link, d_stop, d_link, cross_lo, cross_hi, at_wait, exit_to, app_veh,
                           app_link, app_dist, lane_rear, lane_rear_speed):
