@@ -142,8 +142,14 @@ def plot_frontier(points: list[dict], path: str | Path, title: str) -> Path:
             ax.scatter([p[key]], [p["mean_waiting"]], marker=marker, color=colors[p["method"]], s=size, zorder=3)
             ax.annotate(point_label(p, zones, most), (p[key], p["mean_waiting"]), fontsize=7, xytext=(3, 3),
                         textcoords="offset points")
-        if key == "collisions":
-            ax.set_xscale("symlog", linthresh=10)  # 100 % always-Go has 10-20x the others' collisions
+        xs = [p[key] for p in points]
+        if key == "collisions" and xs and max(xs) > 20 * max(min(xs), 1.0):
+            # 100 % always-Go has 10-20x the others' collisions; labelled ticks on both parts
+            from matplotlib import ticker
+
+            ax.set_xscale("symlog", linthresh=10)
+            ax.xaxis.set_major_locator(ticker.SymmetricalLogLocator(base=10, linthresh=10, subs=(1.0, 2.0, 5.0)))
+            ax.xaxis.set_major_formatter(ticker.ScalarFormatter())
         ax.set_xlabel(label)
         ax.set_ylabel("mean waiting per passage (s)")
         ax.grid(alpha=0.3)
