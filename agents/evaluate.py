@@ -129,6 +129,13 @@ def plugin_digests(args: EvalArgs) -> dict[str, str]:
     return _plugin_digests({m: spec for m, spec in args.plugins.items() if m in args.methods})
 
 
+def controller_digests(args: EvalArgs) -> dict[str, str]:
+    """The sha256 of every checkpoint and plug-in run: what ``settings.json`` pins, so that
+    a folder does not resume with another policy under the same name."""
+    return {**checkpoint_digests({m: p for m, p in args.checkpoints.items() if m in args.methods}),
+            **plugin_digests(args)}
+
+
 def run_one(args: EvalArgs, method: str, seed: int) -> dict:
     """One run of one method; returns the flat metrics row (plus per-intersection arrays)."""
     from ..controllers import run_episode
@@ -155,8 +162,7 @@ def evaluate(args: EvalArgs, progress: bool = True) -> dict:
     csv_path = out / "results.csv"
     check_settings(out, {"scenario": args.scenario, "duration": args.duration, "measure_last": args.measure_last,
                          "rv_rate": args.rv_rate, "demand_scale": args.demand_scale,
-                         "checkpoints": {**checkpoint_digests({m: p for m, p in args.checkpoints.items()
-                                                               if m in args.methods}), **plugin_digests(args)}})
+                         "checkpoints": controller_digests(args)})
     rows = read_rows(csv_path)
     done = {(r["method"], int(r["seed"]), r["backend"]) for r in rows}
     seeds = range(args.first_seed, args.first_seed + args.runs)

@@ -22,11 +22,12 @@ from pathlib import Path
 
 import numpy as np
 
+from ..controllers import parse_checkpoint_options
 from ..engine.config import DEFAULT_CONTROL_ZONE_LENGTH
 from ..fileio import atomic_write_csv, atomic_write_text
 from ..plots import pyplot, save_png
-from ..results_folder import ENGINE_REVISION, check_settings, checkpoint_digests, read_results_csv
-from .evaluate import COLUMNS, LABELS, EvalArgs, method_controller, parse_methods, plugin_digests
+from ..results_folder import ENGINE_REVISION, check_settings, read_results_csv
+from .evaluate import COLUMNS, LABELS, EvalArgs, controller_digests, method_controller, parse_methods
 from .paired import by_seed, paired_difference
 
 KEYS = ("method", "seed", "backend", "rv_rate", "zone")
@@ -110,9 +111,7 @@ def sweep(args: EvalArgs, rv_rates, zones, reference: str = "hv_signalized", pro
     csv_path = out / "results.csv"
     # rv_rate and zone are per row: one folder takes more of them later (resumable)
     settings = {"scenario": args.scenario, "duration": args.duration, "measure_last": args.measure_last,
-                "demand_scale": args.demand_scale,
-                "checkpoints": {**checkpoint_digests({m: p for m, p in args.checkpoints.items() if m in args.methods}),
-                                **plugin_digests(args)}}
+                "demand_scale": args.demand_scale, "checkpoints": controller_digests(args)}
     others = [r for f in include for r in read_included(f, {**settings, "engine_revision": ENGINE_REVISION})]
     check_settings(out, settings)
     rows = read_results_csv(csv_path, (*KEYS, *COLUMNS), _parse)
@@ -214,14 +213,8 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     try:
         methods, plugins = parse_methods(a.methods)
-        checkpoints = {}
-        for item in a.checkpoint:
-            name, sep, path = item.partition("=")
-            if not sep or not name or not path:
-                raise ValueError(f"--checkpoint takes METHOD=PATH, got {item!r}")
-            checkpoints[name] = path
         args = EvalArgs(scenario=a.scenario, backend=a.backend, methods=methods, plugins=plugins, runs=a.runs,
-                        checkpoints=checkpoints,
+                        checkpoints=parse_checkpoint_options(a.checkpoint),
                         first_seed=a.first_seed, duration=a.duration, measure_last=a.measure_last,
                         demand_scale=a.demand_scale, out_dir=a.out_dir)
         r = sweep(args, _floats(a.rv_rates, "rv-rates"), _floats(a.zone_lengths, "zone-lengths"), a.reference,

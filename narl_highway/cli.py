@@ -27,6 +27,16 @@ def _fail(msg: str) -> None:
     raise typer.Exit(2)
 
 
+def _checkpoint_options(items: list[str]) -> dict[str, str]:
+    """``--checkpoint METHOD=PATH`` options, or a clear error."""
+    from .controllers import parse_checkpoint_options
+
+    try:
+        return parse_checkpoint_options(items)
+    except ValueError as exc:
+        _fail(str(exc))
+
+
 def _check_numbers(**options: Optional[float]) -> None:
     """Refuse NaN, infinite or negative values of float options (``--warmup nan`` would
     otherwise pass every comparison unnoticed); None means not given. Options that must also
@@ -473,12 +483,7 @@ def evaluate(
     from .agents.evaluate import EvalArgs, evaluate as run_eval, parse_methods
 
     _check_numbers(duration=duration, measure_last=measure_last, rv_rate=rv_rate, demand_scale=demand_scale)
-    ckpts = {}
-    for item in checkpoint:
-        if "=" not in item:
-            _fail(f"--checkpoint takes METHOD=PATH, got {item!r}")
-        k, v = item.split("=", 1)
-        ckpts[k] = v
+    ckpts = _checkpoint_options(checkpoint)
     try:
         method_names, plugins = parse_methods(methods)
         args = EvalArgs(scenario=sc_name(scenario), backend=backend, methods=method_names, plugins=plugins,
@@ -538,12 +543,7 @@ def validate(
         except ValueError:
             _fail(f"--{what} takes comma-separated numbers, got {text!r}")
 
-    ckpts = {}
-    for item in checkpoint:
-        if "=" not in item:
-            _fail(f"--checkpoint takes METHOD=PATH, got {item!r}")
-        k, v = item.split("=", 1)
-        ckpts[k.strip()] = v
+    ckpts = _checkpoint_options(checkpoint)
     controller_names, plugins = None, {}
     if controllers is not None:
         from .controllers import parse_named_specs

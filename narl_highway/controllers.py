@@ -246,6 +246,18 @@ def parse_named_specs(text: str, option: str = "--methods") -> tuple[tuple[str, 
     return tuple(methods), plugins
 
 
+def parse_checkpoint_options(items, option: str = "--checkpoint") -> dict[str, str]:
+    """Repeated ``METHOD=PATH`` options (``narl evaluate/validate --checkpoint``,
+    ``agents.sweep --checkpoint``) as method -> checkpoint path."""
+    out = {}
+    for item in items:
+        name, sep, path = item.partition("=")
+        if not sep or not name.strip() or not path:
+            raise ValueError(f"{option} takes METHOD=PATH, got {item!r}")
+        out[name.strip()] = path
+    return out
+
+
 @dataclass
 class Episode:
     """The result of :func:`run_episode`."""
