@@ -112,9 +112,8 @@ class Engine:
         self._reach = reach_table(routes.edge_ptr, routes.edges, g, c.strategic_lookahead)  # for choose_lane
         # each lane's index within its edge (lane_change='pass_standing' looks at the neighbours)
         self._lane_slot = np.zeros(g.n_lanes, np.int64)
-        for e in range(g.n_edges):
-            lo, hi = g.edge_lane_ptr[e], g.edge_lane_ptr[e + 1]
-            self._lane_slot[g.edge_lanes[lo:hi]] = np.arange(hi - lo)
+        self._lane_slot[g.edge_lanes] = np.arange(len(g.edge_lanes)) - np.repeat(g.edge_lane_ptr[:-1],
+                                                                               np.diff(g.edge_lane_ptr))
         self.lane_changes = 0  # lane changes along an edge so far (lane_change='pass_standing')
         self._link_ctrl = inter.junction_ctrl[g.link_junction] if g.n_links else np.zeros(0, np.int32)
         self._rv_mode = c.junction_mode == "rv"
