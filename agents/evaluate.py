@@ -171,13 +171,41 @@ def evaluate(args: EvalArgs, progress: bool = True) -> dict:
         rows.append(run_one(args, method, seed))
         write_rows(csv_path, rows)  # after every run: an interruption loses at most the current one
     rows = [r for r in rows if r["backend"] == args.backend and r["method"] in args.methods and int(r["seed"]) in seeds]
-    table = results_table(rows, args) + "\n" + paired_section(rows, args)
+    notes = training_seed_notes(args)
+    table = results_table(rows, args) + "".join(f"\n**Not held out.** {n}\n" for n in notes) \
+        + "\n" + paired_section(rows, args)
     atomic_write_text(out / f"results_{args.backend}.md", table)
     atomic_write_csv(out / f"paired_{args.backend}.csv", ("a", "b", "metric", "n", "mean", "low", "high", "tie"),
                      paired_csv_rows(rows, comparison_pairs(list(args.methods), COMPARED_BASELINES)))
     plot_per_intersection(rows, out / f"per_intersection_{args.backend}.png")
     plot_rv_distribution(rows, out / f"rv_distribution_{args.backend}.png")
-    return {"table": table, "csv": str(csv_path), "out_dir": str(out)}
+    return {"table": table, "csv": str(csv_path), "out_dir": str(out), "notes": notes}
+
+
+def training_seed_notes(args: EvalArgs) -> list[str]:
+    """One sentence per checkpoint run whose training episodes used some of this
+    evaluation's seeds (or that does not record which it used): those rows measure the
+    policy on departures it was trained on, not held-out ones."""
+    seeds = set(range(args.first_seed, args.first_seed + args.runs))
+    notes = []
+    for method in args.methods:
+        if method not in POLICY_METHODS and method not in args.plugins:
+            continue
+        res = method_controller(args, method)
+        if not res.is_checkpoint:
+            continue
+        span = res.controller.metadata.get("training_seeds")
+        label = LABELS.get(method, method)
+        if span is None:
+            notes.append(f"{label}: checkpoint {res.path} does not record its training seeds (it was trained "
+                         f"before checkpoints recorded them; its episodes were seeded from {res.controller.agent.seed} "
+                         f"on), so seeds {min(seeds)}-{max(seeds)} are not shown to be held out.")
+            continue
+        shared = sorted(seeds & set(range(int(span[0]), int(span[1]) + 1)))
+        if shared:
+            notes.append(f"{label}: checkpoint {res.path} was trained on episode seeds {span[0]}-{span[1]}; "
+                         f"{len(shared)} of this evaluation's seeds ({shared[0]}-{shared[-1]}) are among them.")
+    return notes
 
 
 # -- files ------------------------------------------------------------------------------

@@ -164,6 +164,14 @@ def checkpoint_metadata(env, args: TrainArgs) -> dict:
             "observation": dict(env.config["observation"])}
 
 
+def training_seeds(seed: int, episodes: int, num_envs: int) -> list[int]:
+    """The first and last episode seed a training has run so far, the running episodes
+    included: episodes are seeded ``seed, seed + 1, ...`` in turn (copy ``i`` of a batch
+    ``seed + episodes + i``). A checkpoint records it so that an evaluation can say when
+    its seeds are not held out (:func:`narl_highway.agents.evaluate.training_seed_notes`)."""
+    return [int(seed), int(seed + episodes + num_envs - 1)]
+
+
 def train(args: TrainArgs, progress: bool = True) -> dict:
     import torch
     from tqdm import tqdm
@@ -256,6 +264,7 @@ def train(args: TrainArgs, progress: bool = True) -> dict:
             if (iteration + 1) % args.checkpoint_every == 0 or iteration + 1 == args.iterations:
                 state = {"iteration": iteration + 1, "global_step": global_step, "episodes": episodes,
                          "transitions": transitions, "args": _jsonable(args)}
+                meta["training_seeds"] = training_seeds(args.seed, episodes, venv.num_envs)
                 writer.flush()  # the scalars up to the checkpoint are on disk with it (later ones a resume purges)
                 learner.save(ckpt_path, metadata=meta, train_state=state)  # weights and loop state: one file
                 atomic_write_text(state_path, json.dumps(state, indent=1))  # the same, for reading

@@ -494,6 +494,8 @@ def evaluate(
     except (ValueError, FileNotFoundError) as exc:
         _fail(str(exc))
     console.print(r["table"])
+    for note in r["notes"]:
+        console.print(f"[yellow]warning:[/yellow] not held out: {note}")
     console.print(f"results: {r['csv']}; plots and table in {r['out_dir']}")
 
 

@@ -111,3 +111,36 @@ def test_evaluate_demand_scale_reaches_rules_and_policies(tmp_path, one_torch_th
         assert passages[method, 2.0] > 1.3 * passages[method, 1.0], passages
     with pytest.raises(ValueError, match="demand_scale"):
         EvalArgs(methods=("always_go",), demand_scale=0.0).validate()
+
+
+def test_a_checkpoint_records_its_training_seeds_and_evaluate_says_when_seeds_are_not_held_out(
+        tmp_path, one_torch_thread):
+    import torch
+
+    from narl_highway.agents.evaluate import training_seed_notes
+
+    r = train(_args(tmp_path, iterations=5, seed=5), progress=False)  # 200 decision steps: past one 150 s episode
+    assert r["episodes"] >= 1
+    ckpt = tmp_path / "narl" / "policy.pt"
+    span = PolicyController(ckpt).metadata["training_seeds"]
+    assert span == [5, 5 + r["episodes"]]  # finished episodes 5.., and the one running at the end
+
+    def notes(first_seed, runs, path=ckpt):
+        return training_seed_notes(EvalArgs(scenario="grid-1x1", methods=("always_go", "narl"),
+                                            checkpoints={"narl": str(path)}, runs=runs, first_seed=first_seed,
+                                            duration=200.0, measure_last=150.0))
+
+    assert notes(0, 5) == [] and notes(span[1] + 1, 3) == []
+    (note,) = notes(4, 2)
+    assert f"episode seeds {span[0]}-{span[1]}" in note and "1 of this evaluation's seeds (5-5)" in note
+    # a checkpoint from before the seeds were recorded: no claim that any seed is held out
+    old = torch.load(ckpt, weights_only=False)
+    del old["metadata"]["training_seeds"]
+    torch.save(old, tmp_path / "old.pt")
+    (note,) = notes(100, 2, tmp_path / "old.pt")
+    assert "does not record its training seeds" in note and "seeded from 5 on" in note
+    # the note is in the evaluation's report
+    out = evaluate(EvalArgs(scenario="grid-1x1", methods=("narl",), checkpoints={"narl": str(ckpt)}, runs=1,
+                            first_seed=5, duration=200.0, measure_last=150.0, out_dir=str(tmp_path / "eval")),
+                   progress=False)
+    assert "**Not held out.**" in (tmp_path / "eval" / "results_light.md").read_text() and out["notes"]
