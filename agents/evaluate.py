@@ -59,6 +59,9 @@ class EvalArgs:
     demand_scale: float = 1.0  # multiplies every route rate of the scenario's demand (same departures for every method)
     out_dir: str = "runs/evaluate"
     device: str = "auto"
+    # another results folder (e.g. the source scenario of a partly signalized one): every
+    # method here is also paired, seed by seed, with each baseline run there
+    compare_with: str | None = None
 
     def validate(self) -> None:
         known = set(BASELINES) | set(RULES) | set(POLICY_METHODS)
@@ -172,14 +175,55 @@ def evaluate(args: EvalArgs, progress: bool = True) -> dict:
         write_rows(csv_path, rows)  # after every run: an interruption loses at most the current one
     rows = [r for r in rows if r["backend"] == args.backend and r["method"] in args.methods and int(r["seed"]) in seeds]
     notes = training_seed_notes(args)
+    other, other_pairs, other_labels = compared_rows(args, rows)
     table = results_table(rows, args) + "".join(f"\n**Not held out.** {n}\n" for n in notes) \
         + "\n" + paired_section(rows, args)
+    if other_pairs:
+        table += (f"\nAgainst `{other_labels['scenario']}` ({args.compare_with}), the same seeds and settings:\n\n"
+                  + paired_table(rows + other, other_pairs, {**LABELS, **other_labels}))
     atomic_write_text(out / f"results_{args.backend}.md", table)
     atomic_write_csv(out / f"paired_{args.backend}.csv", ("a", "b", "metric", "n", "mean", "low", "high", "tie"),
-                     paired_csv_rows(rows, comparison_pairs(list(args.methods), COMPARED_BASELINES)))
+                     paired_csv_rows(rows + other, comparison_pairs(list(args.methods), COMPARED_BASELINES)
+                                     + other_pairs))
     plot_per_intersection(rows, out / f"per_intersection_{args.backend}.png")
     plot_rv_distribution(rows, out / f"rv_distribution_{args.backend}.png")
     return {"table": table, "csv": str(csv_path), "out_dir": str(out), "notes": notes}
+
+
+def compared_rows(args: EvalArgs, rows: list[dict]) -> tuple[list[dict], list[tuple[str, str]], dict]:
+    """The baseline rows of ``args.compare_with`` on this backend and these seeds, renamed
+    ``METHOD@SCENARIO``; the pairs (each method here, each baseline there) and labels.
+    That folder must have been made with the same settings but the scenario (and
+    checkpoints): an error naming the difference otherwise."""
+    if not args.compare_with:
+        return [], [], {}
+    import json
+
+    from ..results_folder import ENGINE_REVISION
+
+    there = Path(args.compare_with)
+    path = there / "settings.json"
+    if not path.is_file():
+        raise ValueError(f"--compare-with {there}: no settings.json there (not a results folder of narl evaluate)")
+    theirs = json.loads(path.read_text())
+    mine = {"duration": args.duration, "measure_last": args.measure_last, "rv_rate": args.rv_rate,
+            "demand_scale": args.demand_scale, "engine_revision": ENGINE_REVISION}
+    diff = [k for k, v in mine.items() if theirs.get(k) != v]
+    if diff:
+        raise ValueError(f"--compare-with {there}: made with other settings ({', '.join(diff)}); "
+                         "paired differences need the same duration, window, RV rate, demand and engine revision")
+    scen = str(theirs.get("scenario", there.name))
+    seeds = {int(r["seed"]) for r in rows}
+    other = [dict(r, method=f"{r['method']}@{scen}") for r in read_rows(there / "results.csv")
+             if r["backend"] == args.backend and r["method"] in COMPARED_BASELINES and int(r["seed"]) in seeds]
+    present = [m for m in COMPARED_BASELINES if any(r["method"] == f"{m}@{scen}" for r in other)]
+    if not present:
+        raise ValueError(f"--compare-with {there}: no baseline rows ({', '.join(COMPARED_BASELINES)}) for backend "
+                         f"{args.backend!r} on seeds {min(seeds)}-{max(seeds)}")
+    methods = [m for m in args.methods if any(r["method"] == m for r in rows)]
+    pairs = [(m, f"{b}@{scen}") for m in methods for b in present]
+    labels = {f"{b}@{scen}": f"{LABELS.get(b, b)} on {scen}" for b in present}
+    return other, pairs, {**labels, "scenario": scen}
 
 
 def training_seed_notes(args: EvalArgs) -> list[str]:

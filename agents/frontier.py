@@ -4,8 +4,9 @@
         --out docs/frontier
 
 Reads results folders of ``narl evaluate``, ``agents.sweep`` and ``agents.tune`` (each
-``results.csv`` beside its ``settings.json``), makes every (method, RV share, zone
-length) a point, the mean over its seeds, and draws one figure per backend,
+``results.csv`` beside its ``settings.json``; the first folder's scenario, or a partly
+signalized version of it made by ``narl scenario keep-signals``, whose methods become
+``METHOD@SCENARIO`` points), makes every (method, RV share, zone length) a point, the mean over its seeds, and draws one figure per backend,
 ``<out>_<backend>.png``: mean waiting per passage against passages and against hard
 collisions. HV-Signalized (the target) and always-Go (the rule to beat) are marked.
 Prints the points as a markdown table. No point is better than another on waiting
@@ -38,7 +39,8 @@ def _parse(r: dict) -> None:
 
 
 #: what must agree between folders for their points to be compared (rv_rate and zone are per point)
-SAME = ("scenario", "duration", "measure_last", "demand_scale", "engine_revision")
+SAME = ("duration", "measure_last", "demand_scale", "engine_revision")
+SCENARIO_MARK = "@"  # a point of a partly signalized scenario: METHOD@SCENARIO
 
 
 def folder_settings(folder: str | Path) -> dict:
@@ -69,18 +71,37 @@ def read_folders(folders) -> list[dict]:
     seen, out = set(), []
     first = None
     for f in folders:
-        mine = {k: folder_settings(f).get(k, 1.0 if k == "demand_scale" else None) for k in SAME}
-        first = first or (f, mine)
+        settings = folder_settings(f)
+        mine = {k: settings.get(k, 1.0 if k == "demand_scale" else None) for k in SAME}
+        scen = settings.get("scenario")
+        first = first or (f, mine, scen)
         diff = [k for k in SAME if mine[k] != first[1][k]]
         if diff:
             raise ValueError(f"{f} was made with other settings than {first[0]} ({', '.join(diff)}); "
                              "their points do not compare")
+        other = scen != first[2]
+        if other and _kept_signals_source(scen) != first[2]:
+            raise ValueError(f"{f} was made on scenario {scen!r}, {first[0]} on {first[2]!r}; their points compare "
+                             "only where one is a partly signalized version of the other (narl scenario keep-signals)")
         for r in read_folder(f):
+            if other:  # the same signalized variant: its HV-Signalized runs are the source's
+                if r["method"] == "hv_signalized":
+                    continue
+                r["method"] = f"{r['method']}{SCENARIO_MARK}{scen}"
             key = (r["method"], r["seed"], r["backend"], r["rv_rate"], r["zone"])
             if key not in seen:
                 seen.add(key)
                 out.append(r)
     return out
+
+
+def _kept_signals_source(scenario) -> str | None:
+    from ..scenario import ScenarioError, load_scenario
+
+    try:
+        return load_scenario(scenario).metadata.get("keep_signals", {}).get("source")
+    except (ScenarioError, TypeError):
+        return None
 
 
 def frontier_points(rows: list[dict]) -> list[dict]:
@@ -95,9 +116,12 @@ def frontier_points(rows: list[dict]) -> list[dict]:
 
 
 def point_label(p: dict, zones: set, most_seeds: int = 0) -> str:
-    name = LABELS.get(p["method"], p["method"].replace("_", " ").capitalize()).replace(" (60% RV)", "")
-    if p["method"] not in BASELINES:
+    method, _, scen = p["method"].partition(SCENARIO_MARK)
+    name = LABELS.get(method, method.replace("_", " ").capitalize()).replace(" (60% RV)", "")
+    if method not in BASELINES:
         name += f" {p['rv_rate']:.0%}"
+    if scen:
+        name += ", kept signals"
     if len(zones) > 1:
         name += f", {p['zone']:g} m"
     if p["seeds"] < most_seeds:  # a mean over fewer seeds than the others: say so on the plot

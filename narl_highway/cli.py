@@ -68,6 +68,17 @@ def _warnings_as_lines():
         warnings.showwarning = previous
 
 
+def _int_list(text: str, option: str) -> list[int]:
+    """``1,2,3`` as integers, or a clear error naming the option."""
+    try:
+        out = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        out = []
+    if not out:
+        _fail(f"{option} must be comma-separated integers, got {text!r}")
+    return out
+
+
 def _need(extra: str, what: str) -> None:
     """A clear error before any work when an optional dependency of ``what`` is missing."""
     from .extras import MissingExtraError, check_extra
@@ -134,6 +145,11 @@ def scenario_info(name: str = typer.Argument("colorado_springs", help="scenario 
     if left:
         console.print(f"left out of control: {len(left)} signalized junctions: "
                       + "; ".join(f"{j} ({why})" for j, why in left.items()))
+    kept = sc.kept_signals
+    if kept:
+        idx = [i for i, j in enumerate(inter.ids) if j in set(kept)]
+        console.print(f"partly signalized: intersections {', '.join(map(str, idx))} keep their signals when RVs run "
+                      f"(RVs are asked at the other {inter.n - len(idx)})")
     it = Table(title="controlled intersections")
     for col in ("#", "junction", "directions", "movements per direction (incoming edge)", "downstream"):
         it.add_column(col)
@@ -182,6 +198,50 @@ def scenario_import(
                   f"{d['total_rate_veh_per_s'] * 3600:.0f} veh/h over a period of {d['period_s']:g} s")
 
 
+@scenario_app.command("keep-signals")
+def scenario_keep_signals(
+    source: str = typer.Argument(..., help="scenario name or folder to start from"),
+    at: str = typer.Option(..., "--at", help="intersections that keep their signals: indexes as `narl scenario info` "
+                                            "numbers them, or junction ids, comma-separated; or `auto`: the greedy "
+                                            "rule on --seeds (light engine)"),
+    out: Path = typer.Option(..., "--out", help="scenario folder to write"),
+    controller: str = typer.Option("fcfs", help="with --at auto: the controller the rule runs"),
+    seeds: str = typer.Option("100,101,102", help="with --at auto: seeds the rule runs (keep them out of what you report)"),
+    name: Optional[str] = typer.Option(None, help="scenario name (default: the folder's name)"),
+    force: bool = typer.Option(False, "--force", help="replace an existing scenario folder"),
+):
+    """A partly signalized scenario: SOURCE with signals kept at some intersections (RVs are asked at the others)."""
+    _need("sumo", "narl scenario keep-signals")
+    from .scenarios.keep_signals import keep_signals
+
+    cmd = ["narl", "scenario", "keep-signals", source, "--at", at, "--out", str(out)]
+    cmd += ["--controller", controller, "--seeds", seeds] if at == "auto" else []
+    cmd += ["--name", name] if name is not None else []
+    cmd += ["--force"] if force else []
+    try:
+        choice = None
+        if at == "auto":
+            from .scenarios.choose_signals import choose_kept_signals
+            from .scenarios.keep_signals import KeepSignalsError
+
+            if out.exists() and not force:  # before minutes of runs
+                raise KeepSignalsError(f"{out} exists: give --force to replace it")
+            seed_list = _int_list(seeds, "--seeds")
+            choice = choose_kept_signals(source, controller, seed_list, log=lambda s: console.print(escape(s)))
+            if not choice["kept"]:
+                raise KeepSignalsError(f"the rule keeps no signal on {source} ({choice['rule']}): "
+                                       f"{controller} waits less than the signals at every intersection; "
+                                       "use the source as it is")
+            at = ",".join(map(str, choice["kept"]))
+        meta = keep_signals(source, at, out, force=force, name=name, command=shlex.join(cmd), choice=choice)
+    except (ValueError, FileNotFoundError, FileExistsError, RuntimeError) as exc:
+        _fail(str(exc))
+    ks = meta["keep_signals"]
+    console.print(f"wrote {out}: signals kept at intersections {', '.join(map(str, ks['kept_intersections']))} "
+                  f"of {len(meta['controlled'])}; RVs are asked at the other "
+                  f"{len(meta['controlled']) - len(meta['kept_signals'])} ({ks['seconds']:g} s)")
+
+
 @scenario_app.command("list")
 def scenario_list():
     """The built-in scenarios: shipped, suite (real networks) and generated at first use, with size and licence."""
@@ -190,7 +250,10 @@ def scenario_list():
     from .scenarios.suite import entries
 
     rows = [{"name": "colorado_springs", "kind": "built in", "folder": builtin_dir() / "colorado_springs",
-             "licence": "ODbL-1.0", "source": "OpenStreetMap; the NARL paper's demand"}]
+             "licence": "ODbL-1.0", "source": "OpenStreetMap; the NARL paper's demand"},
+            {"name": "colorado_springs_kept_signals", "kind": "built in",
+             "folder": builtin_dir() / "colorado_springs_kept_signals", "licence": "ODbL-1.0",
+             "source": "colorado_springs with 7 of its 18 signals kept (narl scenario keep-signals)"}]
     rows += [{"name": "grid-RxC", "kind": "generated at first use", "folder": None,
               "licence": "generated", "source": "netgenerate grid, e.g. grid-3x3"}]
     rows += entries()
@@ -478,6 +541,8 @@ def evaluate(
     rv_rate: float = 0.6,
     demand_scale: float = typer.Option(1.0, help="multiplies every route rate (same departures for every method)"),
     out_dir: Path = typer.Option(Path("runs/evaluate")),
+    compare_with: Optional[Path] = typer.Option(None, help="another results folder (e.g. the source scenario's): "
+                                                "every method is also paired with each baseline run there"),
 ):
     """The paper's protocol: a results table (markdown) and PNG plots; resumable."""
     from .agents.evaluate import EvalArgs, evaluate as run_eval, parse_methods
@@ -488,7 +553,8 @@ def evaluate(
         method_names, plugins = parse_methods(methods)
         args = EvalArgs(scenario=sc_name(scenario), backend=backend, methods=method_names, plugins=plugins,
                         checkpoints=ckpts, runs=runs, first_seed=first_seed, duration=duration,
-                        measure_last=measure_last, rv_rate=rv_rate, demand_scale=demand_scale, out_dir=str(out_dir))
+                        measure_last=measure_last, rv_rate=rv_rate, demand_scale=demand_scale, out_dir=str(out_dir),
+                        compare_with=str(compare_with) if compare_with else None)
         with _warnings_as_lines():
             r = run_eval(args)
     except (ValueError, FileNotFoundError) as exc:

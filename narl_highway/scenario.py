@@ -15,6 +15,7 @@ from pathlib import Path
 
 from .demand import DemandTable
 from .network.intersections import Intersections, build_intersections
+from .network.netxml import NetworkError
 from .network.lanegraph import LaneGraph, load_lane_graph
 from .network.routes import CompiledRoutes, compile_routes
 
@@ -38,6 +39,13 @@ class Scenario:
     controlled: tuple[str, ...]
     metadata: dict = field(default_factory=dict)
     defaults: dict = field(default_factory=dict)
+
+    @property
+    def kept_signals(self) -> tuple[str, ...]:
+        """Controlled intersections that keep their traffic lights in the unsignalized
+        variant (``kept_signals`` in scenario.json; see ``narl scenario keep-signals``):
+        there the signals run in every junction mode and RVs are not asked."""
+        return tuple(self.metadata.get("kept_signals", ()))
 
     def net_path(self, variant: str = "signalized") -> Path:
         if variant not in VARIANTS:
@@ -71,7 +79,14 @@ class Scenario:
             if missing:
                 where = self.folder / "scenario.json" if (self.folder / "scenario.json").is_file() else self.name
                 raise ScenarioError(f"{where}: controlled intersections not in {net}: {missing}")
-            inter = build_intersections(graph, ids)
+            kept = ()
+            if variant == "unsignalized":  # a partly signalized scenario: these keep their lights
+                kept = tuple(mapping.get(c, c) if mapping else c for c in self.kept_signals)
+            try:
+                inter = build_intersections(graph, ids, kept)
+            except NetworkError as exc:
+                where = self.folder / "scenario.json" if (self.folder / "scenario.json").is_file() else self.name
+                raise ScenarioError(f"{where}: {exc}") from None
             routes = compile_routes(graph, inter, self.demand.routes, self.demand.route_ids)
             cache[variant] = (graph, inter, routes)
         return cache[variant]
@@ -181,6 +196,8 @@ _SCHEMA = {
     "name": (False, "a string", lambda v: isinstance(v, str)),
     "description": (False, "a string", lambda v: isinstance(v, str)),
     "defaults": (False, "an object", lambda v: isinstance(v, dict)),
+    "kept_signals": (False, "a list of controlled junction ids (strings)",
+                     lambda v: isinstance(v, list) and all(isinstance(x, str) for x in v)),
     "unsignalized_junction_ids": (False, "an object mapping junction ids to junction ids (strings)",
                                   lambda v: isinstance(v, dict) and all(isinstance(x, str) for x in v.values())),
 }

@@ -104,6 +104,12 @@ def test_colorado_short_rvs_identical_per_copy():
     assert all(m["passages"] > 0 for m in out)
 
 
+def test_kept_signals_identical_per_copy():
+    # a partly signalized scenario: the kept lights run and RVs are not asked there, per copy
+    out = _compare("colorado_springs_kept_signals", "rv", 150.0, [3, 4], [0.6, 0.4], [1.0, 1.2])
+    assert all(m["passages"] > 0 for m in out)
+
+
 def test_summary_leaves_the_simulation_unchanged():
     sc = _scenario("grid-2x2")
     cfg = EngineConfig(junction_mode="signal", measure_start=0.0)

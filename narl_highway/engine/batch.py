@@ -62,7 +62,7 @@ _GRAPH_FIELDS = {
 _INTER_FIELDS = {
     "junction": "idx:junction", "dir_ptr": "ptr:dir", "dir_edge": "idx:edge", "dir_angle": "tile",
     "dir_movements": "tile", "edge_dir": "idx:dir", "junction_ctrl": "idx:inter", "out_ptr": "ptr:out",
-    "out_edge": "idx:edge", "out_downstream": "idx:inter", "out_distance": "tile",
+    "out_edge": "idx:edge", "out_downstream": "idx:inter", "out_distance": "tile", "kept_signal": "tile",
 }
 _ROUTE_FIELDS = {
     "edge_ptr": "ptr:route_edge", "edges": "idx:edge", "edge_start": "tile", "edge_len": "tile",

@@ -118,6 +118,13 @@ class Engine:
         self._link_ctrl = inter.junction_ctrl[g.link_junction] if g.n_links else np.zeros(0, np.int32)
         self._rv_mode = c.junction_mode == "rv"
         self._signal_mode = c.junction_mode == "signal"
+        # links whose signals run: all of a signalized net's in signal mode; in the other
+        # modes those of the intersections a partly signalized scenario keeps (inter.kept_signal)
+        self._inter_kept_padded = np.r_[inter.kept_signal, True]  # index -1 (none): kept, i.e. not asked
+        kept_link = (self._link_ctrl >= 0) & self._inter_kept_padded[self._link_ctrl]
+        self._link_signalled = (g.link_tl >= 0) & (True if self._signal_mode else kept_link)
+        self._any_signal = bool(self._link_signalled.any())
+        self._any_kept = bool(inter.kept_signal.any())
         self._xing_line_padded = np.r_[routes.xing_line, _INF]  # index -1: no crossing left
         # links with an internal junction (SUMO's cont="1", internal lane split in two):
         # the first internal lane ends at the wait point where a turn waits inside
@@ -522,14 +529,13 @@ class Engine:
             self._junction_tables, self._junction_rules)
 
     def _link_signals(self) -> np.ndarray:
-        """Signal code of every link now; -1 for links without a signal (or not in signal mode)."""
+        """Signal code of every link now; -1 for links without a running signal."""
         g = self.graph
         out = np.full(g.n_links, -1, np.int8)
-        if self._signal_mode:
-            has = g.link_tl >= 0
-            if has.any():
-                phase = tl_phases(self.time, g.tl_offset, g.tl_phase_ptr, g.phase_duration)
-                out[has] = g.phase_signal[phase[g.link_tl[has]], g.link_tl_index[has]]
+        if self._any_signal:
+            has = self._link_signalled
+            phase = tl_phases(self.time, g.tl_offset, g.tl_phase_ptr, g.phase_duration)
+            out[has] = g.phase_signal[phase[g.link_tl[has]], g.link_tl_index[has]]
         return out
 
     def signal_states(self) -> np.ndarray:
@@ -591,7 +597,13 @@ class Engine:
         if len(rv) == 0:
             return np.zeros(0, np.int64)
         rv = rv[~self._lane_in_controlled[self.lane[rv]]]
-        return rv[self.in_control_zone(rv)].astype(np.int64)
+        rv = rv[self.in_control_zone(rv)]
+        if self._any_kept:
+            # not asked at an intersection that keeps its signal: there RVs drive as HVs do
+            nxt = np.where(self.xing[rv] < self.xing_end[rv], self.routes.xing_ctrl[np.minimum(
+                self.xing[rv], len(self.routes.xing_ctrl) - 1)], -1)
+            rv = rv[~self._inter_kept_padded[nxt]]
+        return rv.astype(np.int64)
 
     def link_occupancy(self) -> np.ndarray:
         """Vehicles inside each junction link now."""

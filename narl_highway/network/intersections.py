@@ -32,6 +32,10 @@ class Intersections:
     out_edge: np.ndarray  # int32 [O] outgoing edge
     out_downstream: np.ndarray  # int32 [O] next controlled intersection along the road, -1 if none
     out_distance: np.ndarray  # float64 [O] m from the junction to that one's stop line
+    # bool [I]: the intersection keeps its traffic light in this variant (a partly signalized
+    # scenario's ``kept_signals``): its signals run in every junction mode and RVs are not
+    # asked there; all False for a plain unsignalized variant
+    kept_signal: np.ndarray
 
     @property
     def n(self) -> int:
@@ -48,11 +52,21 @@ class Intersections:
         return [DIR_NAMES[k] for k in np.flatnonzero(self.dir_movements[d])]
 
 
-def build_intersections(graph: LaneGraph, controlled_ids: list[str] | tuple[str, ...]) -> Intersections:
+def build_intersections(graph: LaneGraph, controlled_ids: list[str] | tuple[str, ...],
+                        kept_signals: list[str] | tuple[str, ...] = ()) -> Intersections:
+    """The controlled intersections ``controlled_ids`` of ``graph``; ``kept_signals`` (a
+    subset) keep their traffic lights when RVs run (each must have one in ``graph``)."""
     jidx = graph.junction_index()
     missing = [c for c in controlled_ids if c not in jidx]
     if missing:
         raise NetworkError(f"{graph.source}: controlled intersections not in the net: {missing}")
+    stray = [c for c in kept_signals if c not in controlled_ids]
+    if stray:
+        raise NetworkError(f"{graph.source}: kept signals must be controlled intersections; not controlled: {stray}")
+    signalled = set(graph.link_junction[graph.link_tl >= 0].tolist())
+    dark = [c for c in kept_signals if jidx[c] not in signalled]
+    if dark:
+        raise NetworkError(f"{graph.source}: kept signals without a traffic light in the net: {dark}")
     E = graph.n_edges
     junction_ctrl = np.full(len(graph.junction_ids), -1, np.int32)
     junction = np.array([jidx[c] for c in controlled_ids], np.int32)
@@ -100,6 +114,7 @@ def build_intersections(graph: LaneGraph, controlled_ids: list[str] | tuple[str,
         dir_movements=np.array(dir_mov, np.int8).reshape(-1, len(DIR_NAMES)), edge_dir=edge_dir,
         junction_ctrl=junction_ctrl, out_ptr=np.array(out_ptr, np.int32), out_edge=np.array(out_edge, np.int32),
         out_downstream=np.array(out_down, np.int32), out_distance=np.array(out_dist),
+        kept_signal=np.array([c in set(kept_signals) for c in controlled_ids], bool),
     )
 
 

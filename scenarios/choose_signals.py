@@ -1,0 +1,116 @@
+"""Which signals to keep: a greedy rule run on seeds the user will not report.
+
+    narl scenario keep-signals SOURCE --at auto --controller fcfs --seeds 100,101,102 --out DIR
+
+The rule, in three passes (light engine, the controller at the scenario's RV share):
+
+1. **Where the RVs wait more.** Run HV-Signalized and the controller on SOURCE (every
+   controlled intersection unsignalized). Keep the signal at every intersection whose
+   waiting per passage (pooled over the seeds) is higher under the controller.
+2. **Add until nothing is lost.** Build that partly signalized scenario and run the
+   controller on it. Until it *holds the signals' throughput* (below), also keep the
+   signal at the unsignalized intersection whose passages fall furthest below the
+   signals' (its deficit), and run again.
+3. **Drop what is not needed.** Try removing each kept signal, the last added first;
+   a removal stays if the controller still holds the signals' throughput and waits less.
+
+*Holds the signals' throughput*: over the seeds, passages at least 98 % of the signals',
+no more total time spent, and an insertion queue no longer than the signals' by more
+than 10 % plus 5 vehicles (``TOLERANCE``: three seeds' means move by about that much;
+without a tolerance the rule keeps signals to win back a dozen passages on a network
+where the RVs wait a tenth of the signals' time).
+
+Each step is a few short light runs; the trace (every set tried with its figures and
+why) is returned, and written into scenario.json by ``keep-signals``.
+
+Why greedy and by hand, not a search library: the objective is one simulation per seed
+and set, the sets are nested (a signal once kept stays kept), and each step has one
+natural candidate (the largest deficit); a general optimizer would cost far more runs.
+"""
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+TOLERANCE = {"passages": 0.98, "queue": (1.10, 5.0)}  # passages >= 0.98 x; queue <= 1.10 x + 5
+FIGURES = ("mean_waiting", "passages", "arrived", "insertion_queue", "total_time_spent_h", "collisions")
+
+
+def _runs(scenario, controller: str, seeds: Sequence[int], measure_start: float) -> dict:
+    from narl_highway.controllers import run_episode
+
+    ms = [run_episode(scenario, controller, seed=s, measure_start=measure_start).metrics for s in seeds]
+    n = np.sum([m["per_intersection_passages"] for m in ms], axis=0).astype(float)
+    wait = np.sum([np.nan_to_num(np.asarray(m["per_intersection_waiting"], float)) * np.asarray(m["per_intersection_passages"])
+                   for m in ms], axis=0)
+    out = {k: float(np.mean([m[k] for m in ms])) for k in FIGURES}
+    out["per_intersection_passages"] = (n / len(ms)).tolist()
+    out["per_intersection_waiting"] = np.where(n > 0, wait / np.maximum(n, 1), 0.0).tolist()
+    return out
+
+
+def choose_kept_signals(source: str | Path, controller: str = "fcfs", seeds: Sequence[int] = (100, 101, 102),
+                        measure_start: float | None = None, log: Callable[[str], None] = lambda s: None) -> dict:
+    """The greedy rule of the module doc on ``source``; returns ``{"kept": [indexes],
+    "trace": [...], "signals": figures, "rule": text}``."""
+    from narl_highway.scenario import load_scenario
+
+    from .keep_signals import keep_signals
+
+    scen = load_scenario(source)
+    if measure_start is None:
+        measure_start = float(scen.defaults.get("warmup", 500.0))
+    seeds = [int(s) for s in seeds]
+    ref = _runs(scen, "hv_signalized", seeds, measure_start)
+    plain = _runs(scen, controller, seeds, measure_start)
+    ref_w, ref_n = np.array(ref["per_intersection_waiting"]), np.array(ref["per_intersection_passages"])
+    kept = sorted(int(i) for i in np.flatnonzero(np.array(plain["per_intersection_waiting"]) > ref_w))
+    trace = [{"kept": [], **{k: plain[k] for k in FIGURES}, "why": "the controller with every signal removed"}]
+    log(f"signals: {_fmt(ref)}; {controller}, no signal kept: {_fmt(plain)}")
+
+    def holds(f: dict) -> bool:
+        q = TOLERANCE["queue"]
+        return (f["passages"] >= TOLERANCE["passages"] * ref["passages"]
+                and f["total_time_spent_h"] <= ref["total_time_spent_h"]
+                and f["insertion_queue"] <= ref["insertion_queue"] * q[0] + q[1])
+
+    with tempfile.TemporaryDirectory(prefix="narl-choose-") as tmp:
+        def run(kept_set: list[int], why: str) -> dict:
+            folder = Path(tmp) / f"keep{len(trace)}"
+            keep_signals(source, [str(i) for i in kept_set], folder)
+            got = _runs(str(folder), controller, seeds, measure_start)
+            trace.append({"kept": list(kept_set), **{k: got[k] for k in FIGURES}, "holds": holds(got), "why": why})
+            log(f"kept {kept_set}: {_fmt(got)}{' (holds)' if holds(got) else ''}: {why}")
+            return got
+
+        added = list(kept)
+        got = run(kept, f"pass 1: waiting per passage above the signals' at {kept}") if kept else plain
+        while not holds(got):
+            deficit = ref_n - np.array(got["per_intersection_passages"])
+            deficit[kept] = -np.inf
+            best = int(np.argmax(deficit))
+            if not np.isfinite(deficit[best]) or deficit[best] <= 0:
+                break
+            kept = sorted(kept + [best])
+            added.append(best)
+            got = run(kept, f"pass 2: largest passage deficit against the signals at {best} ({deficit[best]:.0f} per run)")
+        if holds(got):
+            for i in reversed(added):
+                trial = [k for k in kept if k != i]
+                t = run(trial, f"pass 3: without {i}") if trial else plain
+                if holds(t) and t["mean_waiting"] < got["mean_waiting"]:
+                    kept, got = trial, t
+    rule = (f"{controller} on seeds {','.join(map(str, seeds))}: keep where its waiting per passage exceeds the "
+            "signals', add the largest passage deficit until it holds the signals' throughput (passages >= 0.98 x, "
+            "total time <=, insertion queue <= 1.1 x + 5), then drop each kept signal whose removal keeps that and "
+            "lowers waiting")
+    return {"kept": kept, "holds": holds(got), "trace": trace, "signals": {k: ref[k] for k in FIGURES},
+            "rule": rule, "controller": controller, "seeds": seeds}
+
+
+def _fmt(f: dict) -> str:
+    return (f"{f['mean_waiting']:.2f} s, {f['passages']:.0f} passages, queue {f['insertion_queue']:.0f}, "
+            f"{f['total_time_spent_h']:.1f} veh-h")
