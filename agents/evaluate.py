@@ -197,15 +197,13 @@ def compared_rows(args: EvalArgs, rows: list[dict]) -> tuple[list[dict], list[tu
     checkpoints): an error naming the difference otherwise."""
     if not args.compare_with:
         return [], [], {}
-    import json
-
-    from ..results_folder import ENGINE_REVISION
+    from ..results_folder import ENGINE_REVISION, folder_settings
 
     there = Path(args.compare_with)
-    path = there / "settings.json"
-    if not path.is_file():
-        raise ValueError(f"--compare-with {there}: no settings.json there (not a results folder of narl evaluate)")
-    theirs = json.loads(path.read_text())
+    try:
+        theirs = folder_settings(there)
+    except FileNotFoundError as exc:
+        raise ValueError(f"--compare-with {exc}") from None
     mine = {"duration": args.duration, "measure_last": args.measure_last, "rv_rate": args.rv_rate,
             "demand_scale": args.demand_scale, "engine_revision": ENGINE_REVISION}
     diff = [k for k, v in mine.items() if theirs.get(k) != v]

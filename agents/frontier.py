@@ -6,7 +6,8 @@
 Reads results folders of ``narl evaluate``, ``agents.sweep`` and ``agents.tune`` (each
 ``results.csv`` beside its ``settings.json``; the first folder's scenario, or a partly
 signalized version of it made by ``narl scenario keep-signals``, whose methods become
-``METHOD@SCENARIO`` points), makes every (method, RV share, zone length) a point, the mean over its seeds, and draws one figure per backend,
+``METHOD@SCENARIO`` points), makes every (method, RV share, zone length) a point, the
+mean over its seeds, and draws one figure per backend,
 ``<out>_<backend>.png``: mean waiting per passage against passages and against hard
 collisions. HV-Signalized (the target) and always-Go (the rule to beat) are marked.
 Prints the points as a markdown table. No point is better than another on waiting
@@ -15,7 +16,6 @@ alone: a controller that lets fewer vehicles through waits less (fair accounting
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -23,7 +23,7 @@ import numpy as np
 
 from ..engine.config import DEFAULT_CONTROL_ZONE_LENGTH
 from ..plots import pyplot, save_png
-from ..results_folder import read_results_csv
+from ..results_folder import folder_settings, read_results_csv
 from .evaluate import BASELINES, COLUMNS, LABELS
 
 MARKED = {"hv_signalized": ("*", "black", 180), "always_go": ("s", "tab:red", 70)}
@@ -41,13 +41,6 @@ def _parse(r: dict) -> None:
 #: what must agree between folders for their points to be compared (rv_rate and zone are per point)
 SAME = ("duration", "measure_last", "demand_scale", "engine_revision")
 SCENARIO_MARK = "@"  # a point of a partly signalized scenario: METHOD@SCENARIO
-
-
-def folder_settings(folder: str | Path) -> dict:
-    path = Path(folder) / "settings.json"
-    if not path.is_file():
-        raise FileNotFoundError(f"{folder}: no settings.json there (not a results folder of evaluate, sweep or tune)")
-    return json.loads(path.read_text())
 
 
 def read_folder(folder: str | Path) -> list[dict]:

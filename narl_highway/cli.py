@@ -145,9 +145,9 @@ def scenario_info(name: str = typer.Argument("colorado_springs", help="scenario 
     if left:
         console.print(f"left out of control: {len(left)} signalized junctions: "
                       + "; ".join(f"{j} ({why})" for j, why in left.items()))
-    kept = sc.kept_signals
+    kept = set(sc.kept_signals)
     if kept:
-        idx = [i for i, j in enumerate(inter.ids) if j in set(kept)]
+        idx = [i for i, j in enumerate(inter.ids) if j in kept]
         console.print(f"partly signalized: intersections {', '.join(map(str, idx))} keep their signals when RVs run "
                       f"(RVs are asked at the other {inter.n - len(idx)})")
     it = Table(title="controlled intersections")

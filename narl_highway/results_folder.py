@@ -57,6 +57,14 @@ def plugin_digests(plugins: Mapping[str, str]) -> dict[str, str]:
     return out
 
 
+def folder_settings(folder: str | Path) -> dict:
+    """The ``settings.json`` of a results folder (evaluate, sweep, tune)."""
+    path = Path(folder) / "settings.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"{folder}: no settings.json there (not a results folder of evaluate, sweep or tune)")
+    return json.loads(path.read_text())
+
+
 def check_settings(out: str | Path, settings: Mapping, results: str = "results.csv") -> None:
     """Refuse to resume ``out`` if its rows were made under other ``settings``; record ours.
 

@@ -77,19 +77,21 @@ class Scenario:
             known = graph.junction_index()
             missing = [c for c in ids if c not in known]
             if missing:
-                where = self.folder / "scenario.json" if (self.folder / "scenario.json").is_file() else self.name
-                raise ScenarioError(f"{where}: controlled intersections not in {net}: {missing}")
+                raise ScenarioError(f"{self._where()}: controlled intersections not in {net}: {missing}")
             kept = ()
             if variant == "unsignalized":  # a partly signalized scenario: these keep their lights
                 kept = tuple(mapping.get(c, c) if mapping else c for c in self.kept_signals)
             try:
                 inter = build_intersections(graph, ids, kept)
             except NetworkError as exc:
-                where = self.folder / "scenario.json" if (self.folder / "scenario.json").is_file() else self.name
-                raise ScenarioError(f"{where}: {exc}") from None
+                raise ScenarioError(f"{self._where()}: {exc}") from None
             routes = compile_routes(graph, inter, self.demand.routes, self.demand.route_ids)
             cache[variant] = (graph, inter, routes)
         return cache[variant]
+
+    def _where(self):
+        """What an error names: the scenario.json, or the name of a scenario without one."""
+        return self.folder / "scenario.json" if (self.folder / "scenario.json").is_file() else self.name
 
     @classmethod
     def from_net(cls, net: str | Path, demand: DemandTable, controlled=(), unsignalized_net: str | Path | None = None,

@@ -32,7 +32,7 @@ import time
 from pathlib import Path
 from typing import Sequence
 
-from ._tools import read_net_tables, run_tool, sha256_file, staged_folder, sumo_version, write_normalized_gz
+from ._tools import read_net, read_net_tables, run_tool, sha256_file, staged_folder, sumo_version, write_normalized_gz
 
 KEEP_SIGNALS_VERSION = 1
 
@@ -66,9 +66,17 @@ def _patch_nodes(types: dict[str, str]) -> str:
     return f"<nodes>\n{rows}</nodes>\n"
 
 
-def _check(src_sig, src_uns, new, kept: list[str], dropped: list[str], where: str) -> dict:
+def _check(src_sig, src_uns, new, kept: list[str], dropped: list[str], where: str, sig_path: Path,
+           new_path: Path) -> dict:
     """Compare the new unsignalized net with SOURCE's two variants (see the module doc)."""
+    from .importer import conn_set
+
     bad = []
+    sig_net, new_net = read_net(sig_path), read_net(new_path)
+    if {e.getID() for e in new_net.getEdges()} != {e.getID() for e in sig_net.getEdges()}:
+        bad.append("edge ids differ from the signalized source's")
+    if conn_set(new_net) != conn_set(sig_net):
+        bad.append("lane-to-lane connections differ from the signalized source's")
     for j in dropped:
         if new.junction_types.get(j) != src_uns.junction_types.get(j):
             bad.append(f"{j}: type {new.junction_types.get(j)!r}, unsignalized source {src_uns.junction_types.get(j)!r}")
@@ -153,7 +161,8 @@ def keep_signals(source: str | Path, at: str | Sequence[str], out: str | Path, *
         shutil.copyfile(sig_path, work / "signalized.net.xml.gz")
         cmd = ["netconvert", "-s", "signalized.net.xml.gz", "-n", "patch.nod.xml", "-o", "unsignalized.net.xml"]
         run_tool(cmd, work)
-        checks = _check(src_sig, src_uns, read_net_tables(work / "unsignalized.net.xml"), kept, dropped, where)
+        checks = _check(src_sig, src_uns, read_net_tables(work / "unsignalized.net.xml"), kept, dropped, where,
+                        sig_path, work / "unsignalized.net.xml")
         write_normalized_gz(work / "unsignalized.net.xml", tmp / "unsignalized.net.xml.gz")
         shutil.copyfile(sig_path, tmp / "signalized.net.xml.gz")
         shutil.copyfile(scen.folder / meta["demand"], tmp / "demand.csv")

@@ -241,3 +241,17 @@ def test_auto_that_keeps_nothing_says_so_and_writes_nothing(tmp_path, monkeypatc
     assert not out.exists()
     r = runner.invoke(app, ["scenario", "keep-signals", "grid-2x2", "--at", "auto", "--seeds", "1,x", "--out", str(out)])
     assert r.exit_code == 2 and "--seeds must be comma-separated integers" in " ".join(r.output.split())
+
+
+def test_the_builder_check_refuses_a_net_whose_edges_or_connections_are_not_the_sources(kept):
+    from narl_highway.scenarios._tools import read_net_tables
+    from narl_highway.scenarios.keep_signals import _check
+
+    src = load_scenario("grid-2x2")
+    sig, uns = src.net_path("signalized"), src.net_path("unsignalized")
+    tables = [read_net_tables(p) for p in (sig, uns, kept / "unsignalized.net.xml.gz")]
+    kept_ids, dropped = [src.controlled[KEPT]], list(src.controlled[1:])
+    assert _check(*tables, kept_ids, dropped, "here", sig, kept / "unsignalized.net.xml.gz")["junctions_unsignalized"] == 3
+    other = load_scenario("grid-3x3").net_path("signalized")
+    with pytest.raises(KeepSignalsError, match="edge ids differ from the signalized source's"):
+        _check(*tables, kept_ids, dropped, "here", sig, other)

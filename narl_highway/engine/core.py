@@ -120,8 +120,7 @@ class Engine:
         self._signal_mode = c.junction_mode == "signal"
         # links whose signals run: all of a signalized net's in signal mode; in the other
         # modes those of the intersections a partly signalized scenario keeps (inter.kept_signal)
-        self._inter_kept_padded = np.r_[inter.kept_signal, True]  # index -1 (none): kept, i.e. not asked
-        kept_link = (self._link_ctrl >= 0) & self._inter_kept_padded[self._link_ctrl]
+        kept_link = (self._link_ctrl >= 0) & np.r_[inter.kept_signal, False][self._link_ctrl]  # -1: not controlled
         self._link_signalled = (g.link_tl >= 0) & (True if self._signal_mode else kept_link)
         self._any_signal = bool(self._link_signalled.any())
         self._any_kept = bool(inter.kept_signal.any())
@@ -600,9 +599,8 @@ class Engine:
         rv = rv[self.in_control_zone(rv)]
         if self._any_kept:
             # not asked at an intersection that keeps its signal: there RVs drive as HVs do
-            nxt = np.where(self.xing[rv] < self.xing_end[rv], self.routes.xing_ctrl[np.minimum(
-                self.xing[rv], len(self.routes.xing_ctrl) - 1)], -1)
-            rv = rv[~self._inter_kept_padded[nxt]]
+            # (an RV in a zone has a next crossing: in_control_zone is false without one)
+            rv = rv[~self.inter.kept_signal[self.routes.xing_ctrl[self.xing[rv]]]]
         return rv.astype(np.int64)
 
     def link_occupancy(self) -> np.ndarray:

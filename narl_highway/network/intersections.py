@@ -63,6 +63,7 @@ def build_intersections(graph: LaneGraph, controlled_ids: list[str] | tuple[str,
     stray = [c for c in kept_signals if c not in controlled_ids]
     if stray:
         raise NetworkError(f"{graph.source}: kept signals must be controlled intersections; not controlled: {stray}")
+    kept = set(kept_signals)
     signalled = set(graph.link_junction[graph.link_tl >= 0].tolist())
     dark = [c for c in kept_signals if jidx[c] not in signalled]
     if dark:
@@ -114,7 +115,7 @@ def build_intersections(graph: LaneGraph, controlled_ids: list[str] | tuple[str,
         dir_movements=np.array(dir_mov, np.int8).reshape(-1, len(DIR_NAMES)), edge_dir=edge_dir,
         junction_ctrl=junction_ctrl, out_ptr=np.array(out_ptr, np.int32), out_edge=np.array(out_edge, np.int32),
         out_downstream=np.array(out_down, np.int32), out_distance=np.array(out_dist),
-        kept_signal=np.array([c in set(kept_signals) for c in controlled_ids], bool),
+        kept_signal=np.array([c in kept for c in controlled_ids], bool),
     )
 
 
