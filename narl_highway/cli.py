@@ -203,10 +203,13 @@ def scenario_keep_signals(
     source: str = typer.Argument(..., help="scenario name or folder to start from"),
     at: str = typer.Option(..., "--at", help="intersections that keep their signals: indexes as `narl scenario info` "
                                             "numbers them, or junction ids, comma-separated; or `auto`: the greedy "
-                                            "rule on --seeds (light engine)"),
+                                            "rule on --seeds (in --backend, at --demand-scale)"),
     out: Path = typer.Option(..., "--out", help="scenario folder to write"),
     controller: str = typer.Option("fcfs", help="with --at auto: the controller the rule runs"),
     seeds: str = typer.Option("100,101,102", help="with --at auto: seeds the rule runs (keep them out of what you report)"),
+    backend: str = typer.Option("light", help="with --at auto: the backend the rule judges in (light | sumo)"),
+    demand_scale: float = typer.Option(1.0, help="with --at auto: multiplies every route rate in the rule's runs"),
+    workers: int = typer.Option(1, help="with --at auto: runs at a time (SUMO: one process each)"),
     name: Optional[str] = typer.Option(None, help="scenario name (default: the folder's name)"),
     force: bool = typer.Option(False, "--force", help="replace an existing scenario folder"),
 ):
@@ -215,7 +218,10 @@ def scenario_keep_signals(
     from .scenarios.keep_signals import keep_signals
 
     cmd = ["narl", "scenario", "keep-signals", source, "--at", at, "--out", str(out)]
-    cmd += ["--controller", controller, "--seeds", seeds] if at == "auto" else []
+    if at == "auto":
+        cmd += ["--controller", controller, "--seeds", seeds]
+        cmd += ["--backend", backend] if backend != "light" else []
+        cmd += ["--demand-scale", f"{demand_scale:g}"] if demand_scale != 1.0 else []
     cmd += ["--name", name] if name is not None else []
     cmd += ["--force"] if force else []
     try:
@@ -227,12 +233,21 @@ def scenario_keep_signals(
             if out.exists() and not force:  # before minutes of runs
                 raise KeepSignalsError(f"{out} exists: give --force to replace it")
             seed_list = _int_list(seeds, "--seeds")
-            choice = choose_kept_signals(source, controller, seed_list, log=lambda s: console.print(escape(s)))
+            _check_numbers(demand_scale=demand_scale)
+            if workers < 1:
+                _fail(f"--workers must be >= 1, got {workers}")
+            choice = choose_kept_signals(source, controller, seed_list, backend=backend, demand_scale=demand_scale,
+                                         workers=workers, log=lambda s: console.print(escape(s)))
             if not choice["kept"]:
                 raise KeepSignalsError(f"the rule keeps no signal on {source} ({choice['rule']}): "
                                        f"{controller} waits less than the signals at every intersection; "
                                        "use the source as it is")
             at = ",".join(map(str, choice["kept"]))
+            if not choice["holds"]:
+                console.print(f"[bold yellow]warning:[/] with signals kept at {at}, {controller} does not hold the "
+                              "signals' throughput (passages >= 0.98 x, total time <=, insertion queue <= 1.1 x + 5) "
+                              "and no unsignalized intersection passes fewer vehicles than under the signals; "
+                              "the trace in scenario.json gives the figures")
         meta = keep_signals(source, at, out, force=force, name=name, command=shlex.join(cmd), choice=choice)
     except (ValueError, FileNotFoundError, FileExistsError, RuntimeError) as exc:
         _fail(str(exc))

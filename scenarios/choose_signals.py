@@ -2,7 +2,8 @@
 
     narl scenario keep-signals SOURCE --at auto --controller fcfs --seeds 100,101,102 --out DIR
 
-The rule, in three passes (light engine, the controller at the scenario's RV share):
+The rule, in three passes (in the light engine unless ``--backend sumo`` is given; the
+controller at the scenario's RV share and at ``--demand-scale``):
 
 1. **Where the RVs wait more.** Run HV-Signalized and the controller on SOURCE (every
    controlled intersection unsignalized). Keep the signal at every intersection whose
@@ -20,7 +21,8 @@ than 10 % plus 5 vehicles (``TOLERANCE``: three seeds' means move by about that 
 without a tolerance the rule keeps signals to win back a dozen passages on a network
 where the RVs wait a tenth of the signals' time).
 
-Each step is a few short light runs; the trace (every set tried with its figures and
+Each step is one run per seed (light: seconds each; SUMO: a fresh spawned process per
+run, ``workers`` at a time, as ``narl validate`` runs them); the trace (every set tried with its figures and
 why) is returned, and written into scenario.json by ``keep-signals``.
 
 Why greedy and by hand, not a search library: the objective is one simulation per seed
@@ -36,13 +38,30 @@ from typing import Callable, Sequence
 import numpy as np
 
 TOLERANCE = {"passages": 0.98, "queue": (1.10, 5.0)}  # passages >= 0.98 x; queue <= 1.10 x + 5
+DURATION_S = 1500.0  # the length of `narl evaluate`'s runs
 FIGURES = ("mean_waiting", "passages", "arrived", "insertion_queue", "total_time_spent_h", "collisions")
 
 
-def _runs(scenario, controller: str, seeds: Sequence[int], measure_start: float) -> dict:
+def _one_run(scenario: str, controller: str, seed: int, measure_start: float, backend: str,
+             demand_scale: float, duration: float) -> dict:
+    """One run's metrics (module level: it is what a spawned worker process calls)."""
     from narl_highway.controllers import run_episode
 
-    ms = [run_episode(scenario, controller, seed=s, measure_start=measure_start).metrics for s in seeds]
+    return run_episode(scenario, controller, backend=backend, seed=seed, duration=duration,
+                       measure_start=measure_start, demand_scale=demand_scale).metrics
+
+
+def _runs(scenario: str, controller: str, seeds: Sequence[int], measure_start: float, backend: str = "light",
+          demand_scale: float = 1.0, workers: int = 1, duration: float = DURATION_S) -> dict:
+    kws = [dict(scenario=str(scenario), controller=controller, seed=int(s), measure_start=measure_start,
+                backend=backend, demand_scale=demand_scale, duration=duration) for s in seeds]
+    if backend == "light" and workers <= 1:
+        ms = [_one_run(**kw) for kw in kws]
+    else:  # libsumo holds one simulation per process: each run in its own spawned process
+        from narl_highway.validation.isolation import run_isolated_many
+
+        ms = [r.unwrap() for r in run_isolated_many(_one_run, kws, max_workers=max(1, int(workers)),
+                                                    labels=[f"{controller} seed {kw['seed']}" for kw in kws])]
     n = np.sum([m["per_intersection_passages"] for m in ms], axis=0).astype(float)
     wait = np.sum([np.nan_to_num(np.asarray(m["per_intersection_waiting"], float)) * np.asarray(m["per_intersection_passages"])
                    for m in ms], axis=0)
@@ -53,9 +72,11 @@ def _runs(scenario, controller: str, seeds: Sequence[int], measure_start: float)
 
 
 def choose_kept_signals(source: str | Path, controller: str = "fcfs", seeds: Sequence[int] = (100, 101, 102),
-                        measure_start: float | None = None, log: Callable[[str], None] = lambda s: None) -> dict:
-    """The greedy rule of the module doc on ``source``; returns ``{"kept": [indexes],
-    "trace": [...], "signals": figures, "rule": text}``."""
+                        measure_start: float | None = None, backend: str = "light", demand_scale: float = 1.0,
+                        workers: int = 1, duration: float = DURATION_S, log: Callable[[str], None] = lambda s: None) -> dict:
+    """The greedy rule of the module doc on ``source``, judged in ``backend`` at
+    ``demand_scale`` (``workers`` runs at a time); returns ``{"kept": [indexes], "trace":
+    [...], "signals": figures, "rule": text, ...}``."""
     from narl_highway.scenario import load_scenario
 
     from .keep_signals import keep_signals
@@ -63,9 +84,16 @@ def choose_kept_signals(source: str | Path, controller: str = "fcfs", seeds: Seq
     scen = load_scenario(source)
     if measure_start is None:
         measure_start = float(scen.defaults.get("warmup", 500.0))
+    if backend not in ("light", "sumo"):
+        raise ValueError(f"backend must be 'light' or 'sumo', got {backend!r}")
+    if not demand_scale > 0:
+        raise ValueError(f"demand scale must be > 0, got {demand_scale!r}")
     seeds = [int(s) for s in seeds]
-    ref = _runs(scen, "hv_signalized", seeds, measure_start)
-    plain = _runs(scen, controller, seeds, measure_start)
+    if not seeds:
+        raise ValueError("the rule needs at least one seed")
+    opts = dict(backend=backend, demand_scale=float(demand_scale), workers=workers, duration=float(duration))
+    ref = _runs(source, "hv_signalized", seeds, measure_start, **opts)
+    plain = _runs(source, controller, seeds, measure_start, **opts)
     ref_w, ref_n = np.array(ref["per_intersection_waiting"]), np.array(ref["per_intersection_passages"])
     kept = sorted(int(i) for i in np.flatnonzero(np.array(plain["per_intersection_waiting"]) > ref_w))
     trace = [{"kept": [], **{k: plain[k] for k in FIGURES}, "why": "the controller with every signal removed"}]
@@ -78,10 +106,16 @@ def choose_kept_signals(source: str | Path, controller: str = "fcfs", seeds: Seq
                 and f["insertion_queue"] <= ref["insertion_queue"] * q[0] + q[1])
 
     with tempfile.TemporaryDirectory(prefix="narl-choose-") as tmp:
+        measured: dict[tuple[int, ...], dict] = {}
+
         def run(kept_set: list[int], why: str) -> dict:
-            folder = Path(tmp) / f"keep{len(trace)}"
-            keep_signals(source, [str(i) for i in kept_set], folder)
-            got = _runs(str(folder), controller, seeds, measure_start)
+            key = tuple(kept_set)
+            if key in measured:  # e.g. pass 3 dropping the signal pass 2 added last: no second run
+                got, why = measured[key], why + " (measured before)"
+            else:
+                folder = Path(tmp) / f"keep{len(trace)}"
+                keep_signals(source, [str(i) for i in kept_set], folder)
+                got = measured[key] = _runs(str(folder), controller, seeds, measure_start, **opts)
             trace.append({"kept": list(kept_set), **{k: got[k] for k in FIGURES}, "holds": holds(got), "why": why})
             log(f"kept {kept_set}: {_fmt(got)}{' (holds)' if holds(got) else ''}: {why}")
             return got
@@ -103,12 +137,15 @@ def choose_kept_signals(source: str | Path, controller: str = "fcfs", seeds: Seq
                 t = run(trial, f"pass 3: without {i}") if trial else plain
                 if holds(t) and t["mean_waiting"] < got["mean_waiting"]:
                     kept, got = trial, t
-    rule = (f"{controller} on seeds {','.join(map(str, seeds))}: keep where its waiting per passage exceeds the "
+    where = f"{backend} engine" if backend == "light" else "SUMO"
+    where += f", demand x{demand_scale:g}" if demand_scale != 1.0 else ""
+    rule = (f"{controller} on seeds {','.join(map(str, seeds))} ({where}): keep where its waiting per passage exceeds the "
             "signals', add the largest passage deficit until it holds the signals' throughput (passages >= 0.98 x, "
             "total time <=, insertion queue <= 1.1 x + 5), then drop each kept signal whose removal keeps that and "
             "lowers waiting")
     return {"kept": kept, "holds": holds(got), "trace": trace, "signals": {k: ref[k] for k in FIGURES},
-            "rule": rule, "controller": controller, "seeds": seeds}
+            "rule": rule, "controller": controller, "seeds": seeds, "backend": backend,
+            "demand_scale": float(demand_scale)}
 
 
 def _fmt(f: dict) -> str:

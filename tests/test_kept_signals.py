@@ -205,8 +205,9 @@ def test_the_automatic_rule_keeps_a_saturated_junction_and_records_its_trace(tmp
     given), so that the test checks the rule, not the traffic."""
     from narl_highway.scenarios import choose_signals as cs
 
-    n = 4
-    def fake(scenario, controller, seeds, measure_start):
+    n, seen = 4, []
+    def fake(scenario, controller, seeds, measure_start, **opts):
+        seen.append(opts)
         kept = json.loads((Path(scenario) / "scenario.json").read_text()).get("kept_signals", []) \
             if isinstance(scenario, str) and Path(scenario).is_dir() else []
         src = load_scenario("grid-2x2")
@@ -223,23 +224,75 @@ def test_the_automatic_rule_keeps_a_saturated_junction_and_records_its_trace(tmp
                     per_intersection_passages=[float(p) for p in passes], per_intersection_waiting=waits)
 
     monkeypatch.setattr(cs, "_runs", fake)
-    got = cs.choose_kept_signals("grid-2x2", "fcfs", (100,))
+    got = cs.choose_kept_signals("grid-2x2", "fcfs", (100,), demand_scale=1.5)
     assert got["kept"] == [1, 2] and got["holds"]
+    assert all(o == {"backend": "light", "demand_scale": 1.5, "workers": 1, "duration": 1500.0} for o in seen)
+    assert "demand x1.5" in got["rule"] and got["demand_scale"] == 1.5
     # pass 1 keeps 1 (its waiting), pass 2 adds 2 (its deficit), pass 3 tries without each
     assert [t["kept"] for t in got["trace"]] == [[], [1], [1, 2], [1], [2]]
     assert "largest passage deficit against the signals at 2" in got["trace"][2]["why"]
     assert got["trace"][3]["holds"] is False and got["trace"][4]["why"] == "pass 3: without 1"
+    # pass 3's first trial is pass 1's set: taken from the first measurement, not run again
+    assert got["trace"][3]["why"].endswith("(measured before)") and len(seen) == 2 + 3
+
+
+def test_the_rule_runs_pooled_over_seeds_in_either_backend_at_the_demand_given():
+    """``_runs`` (the rule's one measurement): the light figures pooled over seeds equal the
+    runs' own; a SUMO run (in a spawned process) gives the same figures' kinds; a higher
+    demand scale inserts more vehicles; bad options are refused by name."""
+    from narl_highway.controllers import run_episode
+    from narl_highway.scenarios import choose_signals as cs
+
+    one = dict(duration=300.0, measure_start=100.0)
+    a, b = (run_episode("grid-2x2", "fcfs", seed=s, **one).metrics for s in (100, 101))
+    got = cs._runs("grid-2x2", "fcfs", (100, 101), 100.0, duration=300.0)
+    assert got["passages"] == (a["passages"] + b["passages"]) / 2
+    assert got["insertion_queue"] == (a["insertion_queue"] + b["insertion_queue"]) / 2
+    assert got["per_intersection_passages"] == [(x + y) / 2 for x, y in zip(a["per_intersection_passages"],
+                                                                            b["per_intersection_passages"])]
+    more = cs._runs("grid-2x2", "fcfs", (100, 101), 100.0, duration=300.0, demand_scale=2.0, workers=2)
+    assert more["passages"] > got["passages"]
+    if _has_libsumo():
+        sumo = cs._runs("grid-2x2", "fcfs", (100,), 100.0, backend="sumo", duration=300.0)
+        assert set(sumo) == set(got) and sumo["passages"] > 0.8 * a["passages"]
+    with pytest.raises(ValueError, match="backend must be 'light' or 'sumo'"):
+        cs.choose_kept_signals("grid-2x2", "fcfs", (100,), backend="carla")
+    with pytest.raises(ValueError, match="demand scale must be > 0"):
+        cs.choose_kept_signals("grid-2x2", "fcfs", (100,), demand_scale=0)
+    with pytest.raises(ValueError, match="at least one seed"):
+        cs.choose_kept_signals("grid-2x2", "fcfs", ())
+
+
+def _has_libsumo() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("libsumo") is not None
 
 
 def test_auto_that_keeps_nothing_says_so_and_writes_nothing(tmp_path, monkeypatch):
     from narl_highway.scenarios import choose_signals as cs
 
-    monkeypatch.setattr(cs, "choose_kept_signals", lambda *a, **k: {"kept": [], "rule": "the rule", "trace": []})
+    asked = []
+    monkeypatch.setattr(cs, "choose_kept_signals",
+                        lambda *a, **k: asked.append(k) or {"kept": [], "rule": "the rule", "trace": []})
     out = tmp_path / "auto"
-    r = runner.invoke(app, ["scenario", "keep-signals", "grid-2x2", "--at", "auto", "--out", str(out)])
+    r = runner.invoke(app, ["scenario", "keep-signals", "grid-2x2", "--at", "auto", "--out", str(out),
+                            "--backend", "sumo", "--demand-scale", "1.5", "--workers", "2"])
     assert r.exit_code == 2 and "keeps no signal" in " ".join(r.output.split())
     assert not out.exists()
-    r = runner.invoke(app, ["scenario", "keep-signals", "grid-2x2", "--at", "auto", "--seeds", "1,x", "--out", str(out)])
+    assert {k: asked[0][k] for k in ("backend", "demand_scale", "workers")} == {"backend": "sumo", "demand_scale": 1.5,
+                                                                               "workers": 2}
+    r = runner.invoke(app, ["scenario", "keep-signals", "grid-2x2", "--at", "auto", "--out", str(out), "--workers", "0"])
+    assert r.exit_code == 2 and "--workers must be >= 1" in " ".join(r.output.split())
+    sig = dict(mean_waiting=9.0, passages=100.0, insertion_queue=1.0, total_time_spent_h=5.0)
+    monkeypatch.setattr(cs, "choose_kept_signals", lambda *a, **k: {
+        "kept": [1], "holds": False, "rule": "the rule", "signals": sig,
+        "trace": [{"kept": [1], **sig, "passages": 80.0, "holds": False, "why": "pass 1"}]})
+    r = runner.invoke(app, ["scenario", "keep-signals", "grid-2x2", "--at", "auto", "--out", str(out)])
+    text = " ".join(r.output.split())
+    assert r.exit_code == 0 and "does not hold the signals' throughput" in text and "signals kept at intersections 1" in text
+    assert "| 1 | 9.00 | 80 |" in (out / "README.md").read_text()
+    r = runner.invoke(app, ["scenario", "keep-signals", "grid-2x2", "--at", "auto", "--seeds", "1,x", "--out", str(tmp_path / "other")])
     assert r.exit_code == 2 and "--seeds must be comma-separated integers" in " ".join(r.output.split())
 
 
