@@ -44,6 +44,10 @@ COLUMNS = ("mean_waiting", "queue_waiting", "passages", "arrived", "insertion_qu
            "conflicts_controlled", "collisions", "forced_commits", "max_rv_hold", "rv_share_spread")
 
 
+class RunsFailedError(RuntimeError):
+    """Some runs of an evaluation failed (the others are written; the same command retries them)."""
+
+
 @dataclass
 class EvalArgs:
     scenario: str = "colorado_springs"
@@ -62,6 +66,9 @@ class EvalArgs:
     # another results folder (e.g. the source scenario of a partly signalized one): every
     # method here is also paired, seed by seed, with each baseline run there
     compare_with: str | None = None
+    # runs at a time: 1 runs them in this process; more spawns one process per run (the
+    # only safe way for libsumo, which holds one simulation per process)
+    workers: int = 1
 
     def validate(self) -> None:
         known = set(BASELINES) | set(RULES) | set(POLICY_METHODS)
@@ -90,6 +97,8 @@ class EvalArgs:
                                  "controller (module:attr, path/to/file.py:Name, checkpoint.pt)")
             if m in POLICY_METHODS and m not in self.checkpoints:
                 raise ValueError(f"method {m!r} needs a checkpoint (--checkpoint {m}=PATH)")
+        if not (isinstance(self.workers, int) and self.workers >= 1):
+            raise ValueError(f"workers must be an integer >= 1, got {self.workers!r}")
         if int(self.runs) < 1 or int(self.first_seed) < 0:
             raise ValueError(f"runs must be >= 1 and first_seed >= 0, got runs={self.runs!r}, first_seed={self.first_seed!r}")
         if not (isinstance(self.duration, (int, float)) and math.isfinite(self.duration) and self.duration > 0):
@@ -170,9 +179,21 @@ def evaluate(args: EvalArgs, progress: bool = True) -> dict:
     done = {(r["method"], int(r["seed"]), r["backend"]) for r in rows}
     seeds = range(args.first_seed, args.first_seed + args.runs)
     todo = [(m, s) for m in args.methods for s in seeds if (m, s, args.backend) not in done]
-    for method, seed in tqdm(todo, desc="evaluate", disable=not progress):
-        rows.append(run_one(args, method, seed))
-        write_rows(csv_path, rows)  # after every run: an interruption loses at most the current one
+    order = {key: i for i, key in enumerate((m, s) for m in args.methods for s in seeds)}
+    failed = []
+    with tqdm(total=len(todo), desc="evaluate", disable=not progress) as bar:
+        for (method, seed), row, error in _made_runs(args, todo):
+            if row is None:
+                failed.append(f"{method} seed {seed}: {error}")
+            else:
+                rows.append(row)
+                # the serial order, whatever order parallel runs end in: same seeds, same file
+                rows.sort(key=lambda r: order.get((r["method"], int(r["seed"])), -1))
+                write_rows(csv_path, rows)  # after every run: an interruption loses at most the runs under way
+            bar.update()
+    if failed:
+        raise RunsFailedError(f"{len(failed)} of {len(todo)} runs failed (the {len(todo) - len(failed)} others are in "
+                           f"{csv_path}; the same command makes the failed ones again): " + "; ".join(failed))
     rows = [r for r in rows if r["backend"] == args.backend and r["method"] in args.methods and int(r["seed"]) in seeds]
     notes = training_seed_notes(args)
     other, other_pairs, other_labels = compared_rows(args, rows)
@@ -188,6 +209,34 @@ def evaluate(args: EvalArgs, progress: bool = True) -> dict:
     plot_per_intersection(rows, out / f"per_intersection_{args.backend}.png")
     plot_rv_distribution(rows, out / f"rv_distribution_{args.backend}.png")
     return {"table": table, "csv": str(csv_path), "out_dir": str(out), "notes": notes}
+
+
+def _made_runs(args: EvalArgs, todo: list[tuple[str, int]]):
+    """``((method, seed), row, None)`` for each run of ``todo`` as it ends, or ``(.., None,
+    error)`` for one that failed: in this process one after another (``workers`` 1), else in
+    a spawned process each, ``workers`` at a time (:mod:`narl_highway.validation.executors`)."""
+    if args.workers == 1:
+        for method, seed in todo:
+            yield (method, seed), run_one(args, method, seed), None
+        return
+    from ..validation.executors import execute
+
+    import os
+
+    threads = max(1, (os.cpu_count() or 1) // args.workers)
+    kws = [{"args": args, "method": m, "seed": s, "threads": threads} for m, s in todo]
+    for i, res in execute(_run_one_in_process, kws, [f"{m} seed {s}" for m, s in todo], workers=args.workers):
+        yield todo[i], (res.value if res.ok else None), (None if res.ok else res.error)
+
+
+def _run_one_in_process(args: EvalArgs, method: str, seed: int, threads: int) -> dict:
+    """:func:`run_one` in a worker process: a policy's torch gets its share of the cores
+    (``workers`` processes each taking all of them would slow every run down)."""
+    if method in POLICY_METHODS or args.plugins.get(method, "").endswith(".pt"):
+        import torch
+
+        torch.set_num_threads(threads)
+    return run_one(args, method, seed)
 
 
 def compared_rows(args: EvalArgs, rows: list[dict]) -> tuple[list[dict], list[tuple[str, str]], dict]:

@@ -203,13 +203,15 @@ def scenario_keep_signals(
     source: str = typer.Argument(..., help="scenario name or folder to start from"),
     at: str = typer.Option(..., "--at", help="intersections that keep their signals: indexes as `narl scenario info` "
                                             "numbers them, or junction ids, comma-separated; or `auto`: the greedy "
-                                            "rule on --seeds (in --backend, at --demand-scale)"),
+                                            "rule on --seeds (in --backend, at --demand-scale; --strict)"),
     out: Path = typer.Option(..., "--out", help="scenario folder to write"),
     controller: str = typer.Option("fcfs", help="with --at auto: the controller the rule runs"),
     seeds: str = typer.Option("100,101,102", help="with --at auto: seeds the rule runs (keep them out of what you report)"),
     backend: str = typer.Option("light", help="with --at auto: the backend the rule judges in (light | sumo)"),
     demand_scale: float = typer.Option(1.0, help="with --at auto: multiplies every route rate in the rule's runs"),
     workers: int = typer.Option(1, help="with --at auto: runs at a time (SUMO: one process each)"),
+    strict: bool = typer.Option(False, "--strict", help="with --at auto: hold the signals' passages and insertion "
+                                "queue exactly (no tolerance for the seeds' noise)"),
     name: Optional[str] = typer.Option(None, help="scenario name (default: the folder's name)"),
     force: bool = typer.Option(False, "--force", help="replace an existing scenario folder"),
 ):
@@ -222,6 +224,7 @@ def scenario_keep_signals(
         cmd += ["--controller", controller, "--seeds", seeds]
         cmd += ["--backend", backend] if backend != "light" else []
         cmd += ["--demand-scale", f"{demand_scale:g}"] if demand_scale != 1.0 else []
+        cmd += ["--strict"] if strict else []
     cmd += ["--name", name] if name is not None else []
     cmd += ["--force"] if force else []
     try:
@@ -237,7 +240,7 @@ def scenario_keep_signals(
             if workers < 1:
                 _fail(f"--workers must be >= 1, got {workers}")
             choice = choose_kept_signals(source, controller, seed_list, backend=backend, demand_scale=demand_scale,
-                                         workers=workers, log=lambda s: console.print(escape(s)))
+                                         workers=workers, strict=strict, log=lambda s: console.print(escape(s)))
             if not choice["kept"]:
                 raise KeepSignalsError(f"the rule keeps no signal on {source} ({choice['rule']}): "
                                        f"{controller} waits less than the signals at every intersection; "
@@ -245,8 +248,7 @@ def scenario_keep_signals(
             at = ",".join(map(str, choice["kept"]))
             if not choice["holds"]:
                 console.print(f"[bold yellow]warning:[/] with signals kept at {at}, {controller} does not hold the "
-                              "signals' throughput (passages >= 0.98 x, total time <=, insertion queue <= 1.1 x + 5) "
-                              "and no unsignalized intersection passes fewer vehicles than under the signals; "
+                              f"signals' throughput ({choice['criterion']}) and no unsignalized intersection passes fewer vehicles than under the signals; "
                               "the trace in scenario.json gives the figures")
         meta = keep_signals(source, at, out, force=force, name=name, command=shlex.join(cmd), choice=choice)
     except (ValueError, FileNotFoundError, FileExistsError, RuntimeError) as exc:
@@ -558,9 +560,10 @@ def evaluate(
     out_dir: Path = typer.Option(Path("runs/evaluate")),
     compare_with: Optional[Path] = typer.Option(None, help="another results folder (e.g. the source scenario's): "
                                                 "every method is also paired with each baseline run there"),
+    workers: int = typer.Option(1, help="runs at a time, each in a process of its own (1: one after another here)"),
 ):
     """The paper's protocol: a results table (markdown) and PNG plots; resumable."""
-    from .agents.evaluate import EvalArgs, evaluate as run_eval, parse_methods
+    from .agents.evaluate import EvalArgs, RunsFailedError, evaluate as run_eval, parse_methods
 
     _check_numbers(duration=duration, measure_last=measure_last, rv_rate=rv_rate, demand_scale=demand_scale)
     ckpts = _checkpoint_options(checkpoint)
@@ -569,10 +572,10 @@ def evaluate(
         args = EvalArgs(scenario=sc_name(scenario), backend=backend, methods=method_names, plugins=plugins,
                         checkpoints=ckpts, runs=runs, first_seed=first_seed, duration=duration,
                         measure_last=measure_last, rv_rate=rv_rate, demand_scale=demand_scale, out_dir=str(out_dir),
-                        compare_with=str(compare_with) if compare_with else None)
+                        compare_with=str(compare_with) if compare_with else None, workers=workers)
         with _warnings_as_lines():
             r = run_eval(args)
-    except (ValueError, FileNotFoundError) as exc:
+    except (ValueError, FileNotFoundError, RunsFailedError) as exc:
         _fail(str(exc))
     console.print(r["table"])
     for note in r["notes"]:

@@ -19,7 +19,8 @@ controller at the scenario's RV share and at ``--demand-scale``):
 no more total time spent, and an insertion queue no longer than the signals' by more
 than 10 % plus 5 vehicles (``TOLERANCE``: three seeds' means move by about that much;
 without a tolerance the rule keeps signals to win back a dozen passages on a network
-where the RVs wait a tenth of the signals' time).
+where the RVs wait a tenth of the signals' time). ``--strict`` drops the tolerance
+(passages at least, queue at most the signals'): for when the queue itself is a target.
 
 Each step is one run per seed (light: seconds each; SUMO: a fresh spawned process per
 run, ``workers`` at a time, as ``narl validate`` runs them); the trace (every set tried with its figures and
@@ -38,6 +39,9 @@ from typing import Callable, Sequence
 import numpy as np
 
 TOLERANCE = {"passages": 0.98, "queue": (1.10, 5.0)}  # passages >= 0.98 x; queue <= 1.10 x + 5
+#: ``strict``: the signals' figures themselves (what a target "no fewer passages, no longer
+#: queue" asks), for many seeds or a backend whose queue the default lets grow
+STRICT = {"passages": 1.0, "queue": (1.0, 0.0)}
 DURATION_S = 1500.0  # the length of `narl evaluate`'s runs
 FIGURES = ("mean_waiting", "passages", "arrived", "insertion_queue", "total_time_spent_h", "collisions")
 
@@ -73,9 +77,10 @@ def _runs(scenario: str, controller: str, seeds: Sequence[int], measure_start: f
 
 def choose_kept_signals(source: str | Path, controller: str = "fcfs", seeds: Sequence[int] = (100, 101, 102),
                         measure_start: float | None = None, backend: str = "light", demand_scale: float = 1.0,
-                        workers: int = 1, duration: float = DURATION_S, log: Callable[[str], None] = lambda s: None) -> dict:
+                        workers: int = 1, duration: float = DURATION_S, strict: bool = False,
+                        log: Callable[[str], None] = lambda s: None) -> dict:
     """The greedy rule of the module doc on ``source``, judged in ``backend`` at
-    ``demand_scale`` (``workers`` runs at a time); returns ``{"kept": [indexes], "trace":
+    ``demand_scale`` (``workers`` runs at a time; ``strict``: no tolerance, :data:`STRICT`); returns ``{"kept": [indexes], "trace":
     [...], "signals": figures, "rule": text, ...}``."""
     from narl_highway.scenario import load_scenario
 
@@ -99,9 +104,11 @@ def choose_kept_signals(source: str | Path, controller: str = "fcfs", seeds: Seq
     trace = [{"kept": [], **{k: plain[k] for k in FIGURES}, "why": "the controller with every signal removed"}]
     log(f"signals: {_fmt(ref)}; {controller}, no signal kept: {_fmt(plain)}")
 
+    tol = STRICT if strict else TOLERANCE
+    q = tol["queue"]
+
     def holds(f: dict) -> bool:
-        q = TOLERANCE["queue"]
-        return (f["passages"] >= TOLERANCE["passages"] * ref["passages"]
+        return (f["passages"] >= tol["passages"] * ref["passages"]
                 and f["total_time_spent_h"] <= ref["total_time_spent_h"]
                 and f["insertion_queue"] <= ref["insertion_queue"] * q[0] + q[1])
 
@@ -137,15 +144,17 @@ def choose_kept_signals(source: str | Path, controller: str = "fcfs", seeds: Seq
                 t = run(trial, f"pass 3: without {i}") if trial else plain
                 if holds(t) and t["mean_waiting"] < got["mean_waiting"]:
                     kept, got = trial, t
+    criterion = (f"passages >= {tol['passages']:g} x, total time <=, insertion queue <= {q[0]:g} x"
+                 + (f" + {q[1]:g}" if q[1] else ""))
     where = f"{backend} engine" if backend == "light" else "SUMO"
     where += f", demand x{demand_scale:g}" if demand_scale != 1.0 else ""
     rule = (f"{controller} on seeds {','.join(map(str, seeds))} ({where}): keep where its waiting per passage exceeds the "
-            "signals', add the largest passage deficit until it holds the signals' throughput (passages >= 0.98 x, "
-            "total time <=, insertion queue <= 1.1 x + 5), then drop each kept signal whose removal keeps that and "
+            f"signals', add the largest passage deficit until it holds the signals' throughput ({criterion}), then drop "
+            "each kept signal whose removal keeps that and "
             "lowers waiting")
     return {"kept": kept, "holds": holds(got), "trace": trace, "signals": {k: ref[k] for k in FIGURES},
-            "rule": rule, "controller": controller, "seeds": seeds, "backend": backend,
-            "demand_scale": float(demand_scale)}
+            "rule": rule, "criterion": criterion, "controller": controller, "seeds": seeds, "backend": backend,
+            "demand_scale": float(demand_scale), "strict": bool(strict)}
 
 
 def _fmt(f: dict) -> str:

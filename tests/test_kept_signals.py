@@ -205,7 +205,7 @@ def test_the_automatic_rule_keeps_a_saturated_junction_and_records_its_trace(tmp
     given), so that the test checks the rule, not the traffic."""
     from narl_highway.scenarios import choose_signals as cs
 
-    n, seen = 4, []
+    n, seen, queue_of_two = 4, [], [10.0]
     def fake(scenario, controller, seeds, measure_start, **opts):
         seen.append(opts)
         kept = json.loads((Path(scenario) / "scenario.json").read_text()).get("kept_signals", []) \
@@ -220,7 +220,7 @@ def test_the_automatic_rule_keeps_a_saturated_junction_and_records_its_trace(tmp
         passes = {(): [250, 150, 200, 250], (1,): [250, 250, 220, 250], (1, 2): [250, 250, 250, 260],
                   (2,): [250, 150, 250, 250]}[tuple(idx)]
         return dict(mean_waiting=15.0 + len(idx), passages=float(sum(passes)), arrived=300.0,
-                    insertion_queue=10.0 if len(idx) == 2 else 50.0, total_time_spent_h=45.0, collisions=1.0,
+                    insertion_queue=queue_of_two[0] if len(idx) == 2 else 50.0, total_time_spent_h=45.0, collisions=1.0,
                     per_intersection_passages=[float(p) for p in passes], per_intersection_waiting=waits)
 
     monkeypatch.setattr(cs, "_runs", fake)
@@ -234,6 +234,12 @@ def test_the_automatic_rule_keeps_a_saturated_junction_and_records_its_trace(tmp
     assert got["trace"][3]["holds"] is False and got["trace"][4]["why"] == "pass 3: without 1"
     # pass 3's first trial is pass 1's set: taken from the first measurement, not run again
     assert got["trace"][3]["why"].endswith("(measured before)") and len(seen) == 2 + 3
+    # a queue 2 longer than the signals' is within the tolerance; --strict does not take it
+    queue_of_two[0] = 12.0
+    assert cs.choose_kept_signals("grid-2x2", "fcfs", (100,))["holds"]
+    strict = cs.choose_kept_signals("grid-2x2", "fcfs", (100,), strict=True)
+    assert strict["kept"] == [1, 2] and not strict["holds"] and strict["strict"]
+    assert "insertion queue <= 1 x)" in strict["rule"] and strict["criterion"].startswith("passages >= 1 x")
 
 
 def test_the_rule_runs_pooled_over_seeds_in_either_backend_at_the_demand_given():
@@ -280,17 +286,18 @@ def test_auto_that_keeps_nothing_says_so_and_writes_nothing(tmp_path, monkeypatc
                             "--backend", "sumo", "--demand-scale", "1.5", "--workers", "2"])
     assert r.exit_code == 2 and "keeps no signal" in " ".join(r.output.split())
     assert not out.exists()
-    assert {k: asked[0][k] for k in ("backend", "demand_scale", "workers")} == {"backend": "sumo", "demand_scale": 1.5,
-                                                                               "workers": 2}
+    assert {k: asked[0][k] for k in ("backend", "demand_scale", "workers", "strict")} == {
+        "backend": "sumo", "demand_scale": 1.5, "workers": 2, "strict": False}
     r = runner.invoke(app, ["scenario", "keep-signals", "grid-2x2", "--at", "auto", "--out", str(out), "--workers", "0"])
     assert r.exit_code == 2 and "--workers must be >= 1" in " ".join(r.output.split())
     sig = dict(mean_waiting=9.0, passages=100.0, insertion_queue=1.0, total_time_spent_h=5.0)
     monkeypatch.setattr(cs, "choose_kept_signals", lambda *a, **k: {
-        "kept": [1], "holds": False, "rule": "the rule", "signals": sig,
+        "kept": [1], "holds": False, "rule": "the rule", "criterion": "passages >= 1 x", "signals": sig,
         "trace": [{"kept": [1], **sig, "passages": 80.0, "holds": False, "why": "pass 1"}]})
     r = runner.invoke(app, ["scenario", "keep-signals", "grid-2x2", "--at", "auto", "--out", str(out)])
     text = " ".join(r.output.split())
-    assert r.exit_code == 0 and "does not hold the signals' throughput" in text and "signals kept at intersections 1" in text
+    assert r.exit_code == 0 and "does not hold the signals' throughput (passages >= 1 x)" in text
+    assert "signals kept at intersections 1" in text
     assert "| 1 | 9.00 | 80 |" in (out / "README.md").read_text()
     r = runner.invoke(app, ["scenario", "keep-signals", "grid-2x2", "--at", "auto", "--seeds", "1,x", "--out", str(tmp_path / "other")])
     assert r.exit_code == 2 and "--seeds must be comma-separated integers" in " ".join(r.output.split())

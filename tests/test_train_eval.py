@@ -144,3 +144,35 @@ def test_a_checkpoint_records_its_training_seeds_and_evaluate_says_when_seeds_ar
                             first_seed=5, duration=200.0, measure_last=150.0, out_dir=str(tmp_path / "eval")),
                    progress=False)
     assert "**Not held out.**" in (tmp_path / "eval" / "results_light.md").read_text() and out["notes"]
+
+
+def test_parallel_evaluation_writes_what_the_serial_one_does_and_keeps_the_runs_that_ended(tmp_path):
+    """``workers`` > 1 runs each (method, seed) in a spawned process: the CSV and the table
+    are byte for byte the serial ones (rows in the serial order, whatever order the runs
+    end in). A method whose runs fail does not lose the others: they are written, the
+    error names the failed runs, and the same call made again retries only those."""
+    from narl_highway.agents.evaluate import RunsFailedError
+
+    one = dict(scenario="grid-1x1", methods=("hv_signalized", "always_go"), runs=2, duration=200.0, measure_last=150.0)
+    serial = evaluate(EvalArgs(**one, out_dir=str(tmp_path / "serial")), progress=False)
+    parallel = evaluate(EvalArgs(**one, out_dir=str(tmp_path / "parallel"), workers=2), progress=False)
+    assert (tmp_path / "parallel" / "results.csv").read_text() == (tmp_path / "serial" / "results.csv").read_text()
+    assert parallel["table"] == serial["table"]
+    with pytest.raises(ValueError, match="workers must be an integer >= 1"):
+        EvalArgs(**one, workers=0).validate()
+
+    broken = tmp_path / "broken"  # while this file exists the plug-in raises (a fault that goes away)
+    broken.touch()
+    boom = tmp_path / "boom.py"
+    boom.write_text("import os\nfrom narl_highway.engine.controllers import AlwaysGo\n\n"
+                    f"def boom(engine):\n    if os.path.exists({str(broken)!r}):\n"
+                    "        raise RuntimeError('the plug-in broke')\n    return AlwaysGo()(engine)\n")
+    args = EvalArgs(**{**one, "methods": ("always_go", "boom")}, plugins={"boom": f"{boom}:boom"},
+                    out_dir=str(tmp_path / "failing"), workers=2)
+    with pytest.raises(RunsFailedError, match=r"2 of 4 runs failed.*boom seed 0.*the plug-in broke"):
+        evaluate(args, progress=False)
+    made = lambda: sorted((r["method"], int(r["seed"])) for r in read_rows(tmp_path / "failing" / "results.csv"))
+    assert made() == [("always_go", 0), ("always_go", 1)]
+    broken.unlink()
+    evaluate(args, progress=False)
+    assert made() == [("always_go", 0), ("always_go", 1), ("boom", 0), ("boom", 1)]
