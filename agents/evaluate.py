@@ -22,6 +22,7 @@ when there are fewer.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -179,16 +180,16 @@ def evaluate(args: EvalArgs, progress: bool = True) -> dict:
     done = {(r["method"], int(r["seed"]), r["backend"]) for r in rows}
     seeds = range(args.first_seed, args.first_seed + args.runs)
     todo = [(m, s) for m in args.methods for s in seeds if (m, s, args.backend) not in done]
-    order = {key: i for i, key in enumerate((m, s) for m in args.methods for s in seeds)}
-    failed = []
+    order = {key: i for i, key in enumerate(todo)}
+    before, made, failed = rows, [], []
     with tqdm(total=len(todo), desc="evaluate", disable=not progress) as bar:
         for (method, seed), row, error in _made_runs(args, todo):
             if row is None:
                 failed.append(f"{method} seed {seed}: {error}")
             else:
-                rows.append(row)
-                # the serial order, whatever order parallel runs end in: same seeds, same file
-                rows.sort(key=lambda r: order.get((r["method"], int(r["seed"])), -1))
+                # the new rows in the serial order, whatever order parallel runs end in: same file
+                made = sorted(made + [row], key=lambda r: order[r["method"], int(r["seed"])])
+                rows = before + made
                 write_rows(csv_path, rows)  # after every run: an interruption loses at most the runs under way
             bar.update()
     if failed:
@@ -220,8 +221,6 @@ def _made_runs(args: EvalArgs, todo: list[tuple[str, int]]):
             yield (method, seed), run_one(args, method, seed), None
         return
     from ..validation.executors import execute
-
-    import os
 
     threads = max(1, (os.cpu_count() or 1) // args.workers)
     kws = [{"args": args, "method": m, "seed": s, "threads": threads} for m, s in todo]

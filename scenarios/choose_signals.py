@@ -23,8 +23,8 @@ where the RVs wait a tenth of the signals' time). ``--strict`` drops the toleran
 (passages at least, queue at most the signals'): for when the queue itself is a target.
 
 Each step is one run per seed (light: seconds each; SUMO: a fresh spawned process per
-run, ``workers`` at a time, as ``narl validate`` runs them); the trace (every set tried with its figures and
-why) is returned, and written into scenario.json by ``keep-signals``.
+run, ``workers`` at a time, as ``narl validate`` runs them); the trace (every set tried
+with its figures and why) is returned, and written into scenario.json by ``keep-signals``.
 
 Why greedy and by hand, not a search library: the objective is one simulation per seed
 and set, the sets are nested (a signal once kept stays kept), and each step has one
@@ -80,8 +80,8 @@ def choose_kept_signals(source: str | Path, controller: str = "fcfs", seeds: Seq
                         workers: int = 1, duration: float = DURATION_S, strict: bool = False,
                         log: Callable[[str], None] = lambda s: None) -> dict:
     """The greedy rule of the module doc on ``source``, judged in ``backend`` at
-    ``demand_scale`` (``workers`` runs at a time; ``strict``: no tolerance, :data:`STRICT`); returns ``{"kept": [indexes], "trace":
-    [...], "signals": figures, "rule": text, ...}``."""
+    ``demand_scale`` (``workers`` runs at a time; ``strict``: no tolerance, :data:`STRICT`);
+    returns ``{"kept": [indexes], "trace": [...], "signals": figures, "rule": text, ...}``."""
     from narl_highway.scenario import load_scenario
 
     from .keep_signals import keep_signals
@@ -150,8 +150,7 @@ def choose_kept_signals(source: str | Path, controller: str = "fcfs", seeds: Seq
     where += f", demand x{demand_scale:g}" if demand_scale != 1.0 else ""
     rule = (f"{controller} on seeds {','.join(map(str, seeds))} ({where}): keep where its waiting per passage exceeds the "
             f"signals', add the largest passage deficit until it holds the signals' throughput ({criterion}), then drop "
-            "each kept signal whose removal keeps that and "
-            "lowers waiting")
+            "each kept signal whose removal keeps that and lowers waiting")
     return {"kept": kept, "holds": holds(got), "trace": trace, "signals": {k: ref[k] for k in FIGURES},
             "rule": rule, "criterion": criterion, "controller": controller, "seeds": seeds, "backend": backend,
             "demand_scale": float(demand_scale), "strict": bool(strict)}
