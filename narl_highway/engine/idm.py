@@ -3,6 +3,18 @@
 from __future__ import annotations
 
 import numpy as np
+from numba import vectorize
+
+
+@vectorize(["float64(float64, float64)"], cache=True)
+def power(x, y):
+    """``x ** y`` by the C library's ``pow``, bit for bit the same on every CPU.
+
+    ``np.power`` dispatches on the CPU's SIMD features: on AVX-512 it runs a vector
+    routine whose last bit differs from ``pow``'s, and car following turns one last bit
+    into another run (Colorado's HV-Signalized waiting, seed 0: 21.50 s on AVX-512 and
+    21.22 s without). Compiled, ``**`` is a call to ``pow`` whatever the CPU."""
+    return x ** y
 
 
 def idm_acceleration(v, v0, gap, dv, accel, decel, tau, delta, min_gap):
@@ -13,7 +25,7 @@ def idm_acceleration(v, v0, gap, dv, accel, decel, tau, delta, min_gap):
     min_gap: s0.
     """
     s_star = min_gap + np.maximum(0.0, v * tau + v * dv / (2.0 * np.sqrt(accel * decel)))
-    free = 1.0 - np.power(np.maximum(v, 0.0) / np.maximum(v0, 1e-6), delta)
+    free = 1.0 - power(np.maximum(v, 0.0) / np.maximum(v0, 1e-6), delta)
     gap = np.maximum(gap, 1e-3)
     interaction = np.where(np.isfinite(gap), (s_star / gap) ** 2, 0.0)
     return accel * (free - interaction)
@@ -21,7 +33,7 @@ def idm_acceleration(v, v0, gap, dv, accel, decel, tau, delta, min_gap):
 
 def steady_state_gap(v, v0, tau, delta, min_gap):
     """Equilibrium gap of IDM at speed v (acceleration zero behind a leader at speed v)."""
-    return (min_gap + v * tau) / np.sqrt(1.0 - (v / v0) ** delta)
+    return (min_gap + v * tau) / np.sqrt(1.0 - power(v / v0, delta))
 
 
 def csr_expand(ptr: np.ndarray, owners: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
