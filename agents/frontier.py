@@ -97,6 +97,15 @@ def _kept_signals_source(scenario) -> str | None:
         return None
 
 
+def _kept_count(scenario) -> int | None:
+    from ..scenario import ScenarioError, load_scenario
+
+    try:
+        return len(load_scenario(scenario).metadata.get("kept_signals", [])) or None
+    except (ScenarioError, TypeError):
+        return None
+
+
 def frontier_points(rows: list[dict]) -> list[dict]:
     """One point per (backend, method, RV share, zone): the means over its seeds."""
     groups = sorted({(r["backend"], r["method"], r["rv_rate"], r["zone"]) for r in rows})
@@ -114,7 +123,9 @@ def point_label(p: dict, zones: set, most_seeds: int = 0) -> str:
     if method not in BASELINES:
         name += f" {p['rv_rate']:.0%}"
     if scen:
-        name += ", kept signals"
+        n = _kept_count(scen)
+        # several partly signalized versions on one plot: their points must not share a name
+        name += f", {n} signal{'s' if n != 1 else ''} kept" if n is not None else f", kept signals ({scen})"
     if len(zones) > 1:
         name += f", {p['zone']:g} m"
     if p["seeds"] < most_seeds:  # a mean over fewer seeds than the others: say so on the plot

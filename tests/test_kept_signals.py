@@ -186,7 +186,13 @@ def test_evaluate_pairs_the_kept_scenario_with_the_sources_folder_seed_by_seed(k
     from narl_highway.agents.frontier import frontier
 
     fr = frontier([tmp_path / "src", tmp_path / "kept"], tmp_path / "fr")
-    assert "FCFS 60%, kept signals" in fr["table"] and "Always-Go 60%" in fr["table"]
+    assert "FCFS 60%, 1 signal kept" in fr["table"] and "Always-Go 60%" in fr["table"]
+    # two partly signalized versions on one plot: each point named by its set's size
+    keep_signals("grid-2x2", "0,1", tmp_path / "keep01")
+    evaluate(EvalArgs(scenario=str(tmp_path / "keep01"), methods=("fcfs",), out_dir=str(tmp_path / "kept01"),
+                      **common), progress=False)
+    fr = frontier([tmp_path / "src", tmp_path / "kept", tmp_path / "kept01"], tmp_path / "fr3")
+    assert "FCFS 60%, 1 signal kept" in fr["table"] and "FCFS 60%, 2 signals kept" in fr["table"]
     unrelated = EvalArgs(scenario="grid-1x1", methods=("hv_signalized",), out_dir=str(tmp_path / "g11"), **common)
     evaluate(unrelated, progress=False)
     with pytest.raises(ValueError, match="partly signalized version"):
