@@ -88,22 +88,22 @@ def read_folders(folders) -> list[dict]:
     return out
 
 
-def _kept_signals_source(scenario) -> str | None:
+def _scenario_metadata(scenario) -> dict:
+    """A results folder's scenario's scenario.json (``{}`` where it cannot be loaded)."""
     from ..scenario import ScenarioError, load_scenario
 
     try:
-        return load_scenario(scenario).metadata.get("keep_signals", {}).get("source")
+        return load_scenario(scenario).metadata
     except (ScenarioError, TypeError):
-        return None
+        return {}
+
+
+def _kept_signals_source(scenario) -> str | None:
+    return _scenario_metadata(scenario).get("keep_signals", {}).get("source")
 
 
 def _kept_count(scenario) -> int | None:
-    from ..scenario import ScenarioError, load_scenario
-
-    try:
-        return len(load_scenario(scenario).metadata.get("kept_signals", [])) or None
-    except (ScenarioError, TypeError):
-        return None
+    return len(_scenario_metadata(scenario).get("kept_signals", [])) or None
 
 
 def frontier_points(rows: list[dict]) -> list[dict]:

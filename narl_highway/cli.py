@@ -248,8 +248,8 @@ def scenario_keep_signals(
             at = ",".join(map(str, choice["kept"]))
             if not choice["holds"]:
                 console.print(f"[bold yellow]warning:[/] with signals kept at {at}, {controller} does not hold the "
-                              f"signals' throughput ({choice['criterion']}) and no unsignalized intersection passes fewer vehicles than under the signals; "
-                              "the trace in scenario.json gives the figures")
+                              f"signals' throughput ({choice['criterion']}) and no unsignalized intersection passes "
+                              "fewer vehicles than under the signals; the trace in scenario.json gives the figures")
         meta = keep_signals(source, at, out, force=force, name=name, command=shlex.join(cmd), choice=choice)
     except (ValueError, FileNotFoundError, FileExistsError, RuntimeError) as exc:
         _fail(str(exc))
