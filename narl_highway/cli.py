@@ -606,6 +606,12 @@ def validate(
                                  "or the cluster at --address); every SUMO run in a fresh process either way"),
     address: Optional[str] = typer.Option(None, help="Ray cluster address for --executor ray (default: a local Ray)"),
     retries: int = typer.Option(0, help="make a failed run again up to N more times in this call (each failure is recorded)"),
+    light_option: list[str] = typer.Option([], help="KEY=VALUE: an engine option for the light runs only, e.g. "
+                                           "foe_visibility=4.5 (a right-of-way rule judged against SUMO; recorded in "
+                                           "the folder's settings); repeatable"),
+    sumo_rows_from: Optional[Path] = typer.Option(None, help="a results folder of the same runs whose SUMO rows are "
+                                                  "copied in instead of running SUMO again (they do not depend on "
+                                                  "--light-option)"),
 ):
     """Replay the same demand on the light engine and on SUMO; CSV, report.md and plots with agreement metrics; resumable."""
     from .validation.executors import check_executor
@@ -619,6 +625,13 @@ def validate(
     run_opts = dict(executor=executor, address=address, retries=retries)
     from .simulation import check_run_size
     from .validation.crosscheck import preflight, resolve_args, run_validation
+    from .validation.sweep import parse_light_options
+
+    try:
+        light_options = parse_light_options(light_option)
+    except ValueError as exc:
+        _fail(str(exc))
+    reuse = dict(light_options=light_options or None, sumo_rows_from=None if sumo_rows_from is None else str(sumo_rows_from))
     from .validation.sumo_runtime import SumoUnavailableError
 
     _check_numbers(duration=duration, measure_last=measure_last, rv_rate=rv_rate, timeout=timeout)
@@ -645,14 +658,16 @@ def validate(
     if suite:
         return _validate_suite(quick, scenario, seed_list, floats(scales, "scales"), controller_names, plugins, ckpts,
                                dict(duration=duration, measure_last=measure_last, rv_rate=rv_rate,
-                                    out_dir=None if out_dir is None else str(out_dir), workers=workers, timeout=timeout),
+                                    out_dir=None if out_dir is None else str(out_dir), workers=workers, timeout=timeout,
+                                    **reuse),
                                run_opts)
     try:
         args = resolve_args(quick, scenario=scenario, seeds=None if seed_list is None else [int(s) for s in seed_list],
                             scales=floats(scales, "scales"),
                             controllers=controller_names, plugins=plugins or None, checkpoints=ckpts,
                             duration=duration, measure_last=measure_last, rv_rate=rv_rate,
-                            out_dir=None if out_dir is None else str(out_dir), workers=workers, timeout=timeout)
+                            out_dir=None if out_dir is None else str(out_dir), workers=workers, timeout=timeout,
+                            **reuse)
         sc = _load(args.scenario)  # a clear error for an unknown scenario before any work
         args.validate()
         # a duration the engines would round, or runs too big for memory: before any run

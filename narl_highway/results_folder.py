@@ -65,11 +65,13 @@ def folder_settings(folder: str | Path) -> dict:
     return json.loads(path.read_text())
 
 
-def check_settings(out: str | Path, settings: Mapping, results: str = "results.csv") -> None:
+def check_settings(out: str | Path, settings: Mapping, results: str = "results.csv",
+                   defaults: Mapping | None = None) -> None:
     """Refuse to resume ``out`` if its rows were made under other ``settings``; record ours.
 
     ``settings["checkpoints"]`` (method -> sha256) may gain methods between calls; a method
-    whose checkpoint changed is a difference."""
+    whose checkpoint changed is a difference. ``defaults``: the value a setting had in a
+    folder whose settings.json predates it (so old folders resume under the default)."""
     out = Path(out)
     path = out / "settings.json"
     mine = {**settings, "engine_revision": ENGINE_REVISION}
@@ -83,7 +85,8 @@ def check_settings(out: str | Path, settings: Mapping, results: str = "results.c
         if not isinstance(old, dict):
             raise ValueError(f"{path} should hold a JSON object, got {type(old).__name__}; "
                              "use another --out-dir, or delete the folder to start over")
-        diff = [k for k in mine if k != "checkpoints" and old.get(k) != mine[k]]
+        defaults = defaults or {}
+        diff = [k for k in mine if k != "checkpoints" and old.get(k, defaults.get(k)) != mine[k]]
         diff += [f"checkpoint {m}" for m, h in mine["checkpoints"].items() if old.get("checkpoints", {}).get(m, h) != h]
         if diff:
             raise ValueError(f"{out} holds results made with other settings ({', '.join(diff)}); "

@@ -313,3 +313,57 @@ def test_controller_pairs_with_the_same_difference_in_every_seed_is_ordered():
     (p,) = cc.controller_pairs(rows, args)[1.0]
     for b in ("light", "sumo"):
         assert p[b] == {"n": 3, "mean": 1.0, "half": 0.0, "order": ">"}
+
+
+def test_light_options_change_only_the_light_rows_and_sumo_rows_are_reused(tmp_path):
+    # a right-of-way rule is judged against SUMO rows made once: the folder made with
+    # --light-option takes the base folder's SUMO rows (no SUMO run), its light rows are the
+    # rule's, the report names the rule, and the folder refuses to resume under another one
+    base = tmp_path / "base"
+    small = dict(quick=True, controllers=["hv_unsignalized"], scales=[1.0])
+    cc.run_validation(cc.resolve_args(out_dir=str(base), **small), progress=False)
+    calls = []
+
+    def counting(**kw):
+        calls.append((kw["backend"], kw.get("light_options")))
+        return cc.run_point(**kw)
+
+    rule = {"foe_visibility": 4.5}
+    args = cc.resolve_args(out_dir=str(tmp_path / "fv"), light_options=rule, sumo_rows_from=str(base), **small)
+    r = cc.run_validation(args, progress=False, runner=counting)
+    assert r["complete"] and calls == [("light", rule)]
+    old = {row["backend"]: row for row in cc.read_rows(base / "results.csv")}
+    new = {row["backend"]: row for row in cc.read_rows(tmp_path / "fv" / "results.csv")}
+    assert new["sumo"]["mean_waiting"] == old["sumo"]["mean_waiting"]
+    assert new["sumo"]["passages"] == old["sumo"]["passages"]
+    assert new["light"]["mean_waiting"] != old["light"]["mean_waiting"]  # the rule moved the light run
+    assert "`foe_visibility=4.5`" in (tmp_path / "fv" / "report.md").read_text()
+    assert "Light engine options" not in (base / "report.md").read_text()
+    with pytest.raises(ValueError, match="light_options"):
+        cc.run_validation(cc.resolve_args(out_dir=str(tmp_path / "fv"), **small), progress=False)
+    # a folder from before the setting existed resumes under the defaults
+    import json
+
+    settings = json.loads((base / "settings.json").read_text())
+    del settings["light_options"]
+    (base / "settings.json").write_text(json.dumps(settings))
+    assert cc.run_validation(cc.resolve_args(out_dir=str(base), **small), progress=False)["executed"] == 0
+    # SUMO rows of another engine revision are not this backend's
+    settings["engine_revision"] = -1
+    (base / "settings.json").write_text(json.dumps(settings))
+    with pytest.raises(ValueError, match="engine revision"):
+        cc.run_validation(cc.resolve_args(out_dir=str(tmp_path / "other"), sumo_rows_from=str(base), **small),
+                          progress=False)
+
+
+@pytest.mark.parametrize("option, message", [
+    ("gap=1", "unknown light option 'gap'"),
+    ("junction_mode=rv", "set by the validation itself"),
+    ("waiting_speed=1", "set by the validation itself"),
+    ("foe_visibility=far", "foe_visibility must be"),
+    ("foe_visibility", "KEY=VALUE"),
+])
+def test_bad_light_options_are_clear_errors_before_any_run(tmp_path, option, message):
+    res = CliRunner().invoke(app, ["validate", "--quick", "--out-dir", str(tmp_path / "v"), "--light-option", option])
+    assert res.exit_code != 0 and message in res.output
+    assert not (tmp_path / "v" / "results.csv").exists()

@@ -429,3 +429,59 @@ def test_an_rv_told_stop_is_no_approaching_foe_with_held_rv_approach_none(tmp_pa
     assert v_none > 1.0 and v_reg <= 1.0  # it went while the held RV was still moving
     with pytest.raises(ValueError, match="held_rv_approach"):
         make_engine("grid-2x2", duration=10.0, junction_mode="rv", held_rv_approach="hide")
+
+
+def _minor_blocked_by_a_standing_foe(request: bool, foe_dist: float = 0.3, foe_held_rv: bool = False,
+                                     ego_stood: float = 0.0, mutual: bool = False, foe_speed: float = 0.0,
+                                     accelerating: bool = False) -> bool:
+    """The entry test alone (kernels.junction_blocked) on two links of one junction: the
+    ego stands at the line of link 0, which yields to link 1, where a foe stands
+    ``foe_dist`` m before its line. Is the ego held?"""
+    from narl_highway.engine.kernels import (Approaches, JunctionDecisions, JunctionRules, JunctionTables,
+                                             VehicleState, junction_blocked)
+    from narl_highway.semantics import STOP
+
+    f64, i64, b = (lambda *x: np.array(x, np.float64)), (lambda *x: np.array(x, np.int64)), (lambda *x: np.array(x, bool))
+    inf = np.inf
+    decisions = JunctionDecisions(i64(0), i64(0), f64(0.3), f64(0.3), f64(0.0), f64(inf), b(False), i64(2))
+    approaches = Approaches(i64(0, 1), i64(0, 1).reshape(2, 1), f64(0.3, foe_dist).reshape(2, 1))
+    vehicles = VehicleState(i64(0, 1).astype(np.int32), f64(99.7, 100 - foe_dist), f64(0.0, foe_speed), f64(2.6, 2.6),
+                            f64(4.5, 4.5), f64(9.0, 9.0), f64(5.0, 5.0), f64(2.5, 2.5), b(False, foe_held_rv),
+                            np.array([-1, STOP if foe_held_rv else -1], np.int8), b(False, False), b(False, False),
+                            f64(ego_stood, 0.0), f64(1.0, 1.0), f64(4.0, 4.0), f64(1.0, 1.0))
+    tables = JunctionTables(np.array([0, 0], np.int32), np.array([-1, -1], np.int32), f64(inf, inf), f64(20.0, 20.0),
+                            np.full(4, -1, np.int32), np.zeros(4), i64(0, 1, 2).astype(np.int32),
+                            i64(1, 0).astype(np.int32), b(True, mutual), b(mutual, True), f64(10.0, 10.0),
+                            f64(10.0, 10.0), np.full(4, 14.0))
+    rules = JunctionRules(1.0, 1.0, 200.0, True, True, 0.1, True, 300.0 if ego_stood else 0.0, False, accelerating,
+                          False, request)
+    blocked, _ = junction_blocked(decisions, approaches, np.array([-1, -1], np.int8), np.full(4, inf), np.zeros(4),
+                                  np.zeros(3, np.int64), np.zeros(0, np.int64), vehicles, tables, rules)
+    return bool(blocked[0])
+
+
+def test_a_standing_priority_foe_requests_its_link_with_standing_foes_request():
+    # SUMO: a vehicle standing at the line of a priority link sets its request, arriving
+    # now; a minor vehicle does not go in front of it. By default the engine counts only
+    # foes faster than 1 m/s
+    assert not _minor_blocked_by_a_standing_foe(request=False)
+    assert _minor_blocked_by_a_standing_foe(request=True)
+    # beyond SUMO's registration reach from a standstill (a step, plus braking and headway: 5.2 m)
+    assert not _minor_blocked_by_a_standing_foe(request=True, foe_dist=8.0)
+    # an RV held by its Stop requests nothing (its stop ends its look-ahead)
+    assert not _minor_blocked_by_a_standing_foe(request=True, foe_held_rv=True)
+    # a standing foe can stop: an impatient vehicle counts it 30 s x impatience later
+    assert not _minor_blocked_by_a_standing_foe(request=True, ego_stood=300.0)
+    # a foe that yields to the ego's link too is not counted (each would wait for the other)
+    assert not _minor_blocked_by_a_standing_foe(request=True, mutual=True)
+    with pytest.raises(ValueError, match="standing_foes"):
+        make_engine("grid-2x2", duration=10.0, junction_mode="priority", standing_foes="always")
+
+
+def test_an_impatient_vehicle_still_counts_foes_with_foe_arrival_accelerating():
+    # the accelerating arrival estimate once skipped the braking arrival that impatience
+    # mixes in, so a vehicle that had stood 3 s ignored every foe: a foe 30 m away at
+    # 10 m/s (3 s) arrives long before the ego could have left the link
+    for accelerating in (False, True):
+        assert _minor_blocked_by_a_standing_foe(request=False, foe_dist=30.0, foe_speed=10.0, ego_stood=3.0,
+                                                accelerating=accelerating)

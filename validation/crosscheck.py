@@ -37,8 +37,8 @@ from narl_highway.results_folder import check_settings, checkpoint_digests, plug
 from .agreement import (aggregate, agreement, controller_pairs, disjoint_set_pairs, kendall, pair_summary, pearson,
                         seed_set_reproducibility, spearman)
 from .report import LABELS, write_report
-from .sweep import (HV_ONLY, KEY_COLUMNS, METRIC_COLUMNS, QUICK, RULE_CONTROLLERS, ValidateArgs, preflight, read_rows,
-                    resolve_args, row_key, run_missing, run_point, write_rows)
+from .sweep import (HV_ONLY, KEY_COLUMNS, METRIC_COLUMNS, QUICK, RULE_CONTROLLERS, ValidateArgs, adopt_sumo_rows,
+                    preflight, read_rows, resolve_args, row_key, run_missing, run_point, write_rows)
 
 __all__ = ["ValidateArgs", "QUICK", "RULE_CONTROLLERS", "HV_ONLY", "LABELS", "KEY_COLUMNS", "METRIC_COLUMNS",
            "resolve_args", "preflight", "run_point", "run_validation", "aggregate", "agreement", "controller_pairs",
@@ -65,8 +65,11 @@ def run_validation(args: ValidateArgs, progress: bool = True, runner: Callable |
     csv_path = out / "results.csv"
     # scenario, duration, window, RV rate and checkpoint path are in each row's key
     # plug-ins are keyed by name in the rows: their files' digests guard against an edit in between
-    check_settings(out, {"checkpoints": {**checkpoint_digests(args.checkpoints), **plugin_digests(args.plugins)}})
+    check_settings(out, {"checkpoints": {**checkpoint_digests(args.checkpoints), **plugin_digests(args.plugins)},
+                         "light_options": dict(args.light_options)}, defaults={"light_options": {}})
     rows = read_rows(csv_path)
+    if args.sumo_rows_from and adopt_sumo_rows(args, rows, args.sumo_rows_from):
+        write_rows(csv_path, rows)
     ok_before = {row_key(r) for r in rows if r["status"] == "ok"}
     finished_before = sum(args.key(*p) in ok_before for p in args.points())  # failed ones are retried
     executed, failed = run_missing(args, rows, csv_path, runner or run_point, progress, executor=executor,

@@ -95,7 +95,15 @@ def _header(args: ValidateArgs, agg: dict, missing: list, n_points: int) -> list
           f"in `{args.out_dir}/results.csv`."]
     for m, p in args.checkpoints.items():
         L.append(f"Policy `{m}`: checkpoint `{p}`, run through the gym environment on each backend, greedy.")
+    if args.light_options:
+        L.append(light_options_line(args.light_options))
     return L
+
+
+def light_options_line(options: dict) -> str:
+    """The report's line for a light engine run under options other than the defaults."""
+    return ("**Light engine options** (not the defaults; SUMO is unchanged): "
+            + ", ".join(f"`{k}={v}`" for k, v in sorted(options.items())) + ".")
 
 
 def _targets_section(ag: dict) -> list[str]:

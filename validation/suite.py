@@ -20,7 +20,7 @@ from typing import Any, Callable
 
 from narl_highway.results_folder import check_settings, checkpoint_digests
 
-from .sweep import RULE_CONTROLLERS, ValidateArgs, read_rows, run_jobs, run_point, todo_points
+from .sweep import RULE_CONTROLLERS, ValidateArgs, adopt_sumo_rows, read_rows, run_jobs, run_point, todo_points, write_rows
 
 __all__ = ["GRIDS", "SUITE_FULL", "SUITE_QUICK", "SuiteArgs", "suite_networks", "resolve_suite_args", "run_suite"]
 
@@ -116,8 +116,13 @@ def run_suite(args: SuiteArgs, progress: bool = True, runner: Callable | None = 
     out = Path(args.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     csv_path = out / "results.csv"
-    check_settings(out, {"checkpoints": checkpoint_digests(args.base.checkpoints)})
+    check_settings(out, {"checkpoints": checkpoint_digests(args.base.checkpoints),
+                         "light_options": dict(args.base.light_options)}, defaults={"light_options": {}})
     rows = read_rows(csv_path)
+    if args.base.sumo_rows_from:
+        adopted = sum(adopt_sumo_rows(a, rows, args.base.sumo_rows_from) for a in args.networks())
+        if adopted:
+            write_rows(csv_path, rows)
     jobs = [(a, p) for a in args.networks() for p in todo_points(a, rows)]
     finished_before = len(args.points()) - len(jobs)
     executed, failed = run_jobs(jobs, rows, csv_path, runner or run_point, progress, executor=executor,

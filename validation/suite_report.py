@@ -274,6 +274,10 @@ def _header(args, missing) -> list[str]:
           f"{', '.join(f'{s:g}' for s in b.scales)}; seeds {', '.join(map(str, b.seeds))}; {b.duration:g} s simulated, "
           f"the last {b.measure_last:g} s measured. Same departures on both backends per (network, controller, scale, "
           f"seed). {n - len(missing)} of {n} runs in `{b.out_dir}/results.csv`."]
+    if b.light_options:
+        from .report import light_options_line
+
+        L.append(light_options_line(b.light_options))
     return L
 
 

@@ -24,7 +24,7 @@ from narl_highway.fileio import atomic_write_csv
 from narl_highway.results_folder import read_results_csv
 
 __all__ = ["ValidateArgs", "QUICK", "FULL", "RULE_CONTROLLERS", "HV_ONLY", "BACKENDS", "KEY_COLUMNS",
-           "METRIC_COLUMNS", "COLUMNS", "resolve_args", "preflight", "run_point", "run_missing", "missing_points",
+           "METRIC_COLUMNS", "COLUMNS", "resolve_args", "check_light_options", "parse_light_options", "adopt_sumo_rows", "preflight", "run_point", "run_missing", "missing_points",
            "label", "row_key", "read_rows", "write_rows", "run_jobs", "todo_points"]
 
 #: controller -> (junction mode, uses the RV rate, rule controller name or None), from the
@@ -69,6 +69,13 @@ class ValidateArgs:
     workers: int = 1  # SUMO processes at a time
     timeout: float | None = 3600.0  # s per SUMO run, then it is killed and recorded as failed
     device: str = "cpu"  # torch device for checkpoint policies
+    #: engine config fields for the light backend only (a right-of-way rule judged against
+    #: SUMO's rows, e.g. ``{"foe_visibility": 4.5}``); recorded in settings.json, so a
+    #: folder never mixes light rows made under different rules
+    light_options: dict[str, Any] = field(default_factory=dict)
+    #: a results folder whose ok SUMO rows for the requested points are copied in before
+    #: any run (SUMO's rows do not depend on ``light_options``); "" for none
+    sumo_rows_from: str = ""
 
     @property
     def methods(self) -> tuple[str, ...]:
@@ -120,6 +127,9 @@ class ValidateArgs:
             raise ValueError(f"workers must be >= 1, got {self.workers!r}")
         if self.timeout is not None and not (self.timeout > 0):
             raise ValueError(f"timeout must be a positive number of seconds, got {self.timeout!r}")
+        check_light_options(self.light_options)
+        if self.sumo_rows_from and not (Path(self.sumo_rows_from) / "results.csv").is_file():
+            raise FileNotFoundError(f"no results.csv to take SUMO rows from in {self.sumo_rows_from}")
 
     def points(self) -> list[tuple[str, float, int, str]]:
         """Every requested (controller, scale, seed, backend)."""
@@ -130,6 +140,91 @@ class ValidateArgs:
                 self.checkpoints.get(controller, "") or self.plugins.get(controller, ""), float(scale), int(seed), backend)
 
 
+#: engine fields a validation sets itself or that define what both backends measure (the
+#: run's mode, window, step, vehicle types, insertion speed, the zone and waiting speed of
+#: the waiting figure, the conflict definition), so not light options
+_RUN_OWNED = ("junction_mode", "step_length", "measure_start", "measure_end", "hv", "rv", "depart_speed",
+              "control_zone_length", "waiting_speed", "conflict_timing")
+
+
+def check_light_options(options: dict) -> None:
+    """A clear error for light options that are not engine config fields, are set by the
+    validation itself, or have values the engine refuses."""
+    from dataclasses import fields, replace
+
+    from narl_highway.engine.config import EngineConfig
+
+    known = {f.name for f in fields(EngineConfig)} - set(_RUN_OWNED)
+    for k in options:
+        if k in _RUN_OWNED:
+            raise ValueError(f"light option {k!r} is set by the validation itself (both backends must share it)")
+        if k not in known:
+            raise ValueError(f"unknown light option {k!r}; engine options: {', '.join(sorted(known))}")
+    replace(EngineConfig(), **options).validate()
+
+
+def parse_light_options(items: Sequence[str]) -> dict[str, Any]:
+    """``["foe_visibility=4.5", "lane_change=pass_standing"]`` -> a dict: numbers as
+    floats, ``true``/``false`` as booleans, the rest as text."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        key, text = key.strip(), text.strip()
+        if not sep or not key or not text:
+            raise ValueError(f"a light option is KEY=VALUE, got {item!r}")
+        if key in out:
+            raise ValueError(f"light option {key!r} given twice")
+        if text.lower() in ("true", "false"):
+            out[key] = text.lower() == "true"
+        else:
+            try:
+                out[key] = float(text)
+            except ValueError:
+                out[key] = text
+    from dataclasses import fields
+
+    from narl_highway.engine.config import EngineConfig
+
+    ints = {f.name for f in fields(EngineConfig) if type(f.default) is int}
+    for k, v in out.items():  # a count given as 8 is the int the engine expects
+        if k in ints and isinstance(v, float) and v.is_integer():
+            out[k] = int(v)
+    check_light_options(out)
+    return out
+
+
+def adopt_sumo_rows(args: ValidateArgs, rows: list[dict], source: str | Path) -> int:
+    """Copy the ok SUMO rows of ``source``'s results for the requested points of ``args``
+    into ``rows`` where ``rows`` has none ok; returns how many. ``source`` must have been
+    made on this engine revision (its SUMO backend)."""
+    import json
+
+    from narl_highway.results_folder import ENGINE_REVISION
+
+    source = Path(source)
+    settings = source / "settings.json"
+    rev = json.loads(settings.read_text()).get("engine_revision") if settings.is_file() else None
+    if rev != ENGINE_REVISION:
+        raise ValueError(f"{source} was made on engine revision {rev}, this is {ENGINE_REVISION}: its SUMO rows "
+                         "are not this backend's")
+    wanted = {args.key(*p) for p in args.points() if p[3] == "sumo"}
+    index = {row_key(r): i for i, r in enumerate(rows)}
+    n = 0
+    for r in read_rows(source / "results.csv"):
+        k = row_key(r)
+        if r["backend"] != "sumo" or r["status"] != "ok" or k not in wanted:
+            continue
+        if k in index:
+            if rows[index[k]]["status"] == "ok":
+                continue
+            rows[index[k]] = r
+        else:
+            index[k] = len(rows)
+            rows.append(r)
+        n += 1
+    return n
+
+
 def resolve_args(quick: bool = False, **given: Any) -> ValidateArgs:
     """Arguments from the full defaults (or ``QUICK``), overridden by every given value that is not None."""
     base = dict(QUICK if quick else FULL)
@@ -138,7 +233,7 @@ def resolve_args(quick: bool = False, **given: Any) -> ValidateArgs:
         base[k] = tuple(base[k])
     base["seeds"] = tuple(int(s) for s in base["seeds"])
     base["scales"] = tuple(float(s) for s in base["scales"])
-    for k in ("checkpoints", "plugins"):
+    for k in ("checkpoints", "plugins", "light_options"):
         if k in base:
             base[k] = dict(base[k])
     return ValidateArgs(**base)
@@ -160,11 +255,13 @@ def _flat(summary: dict) -> dict:
 
 def run_point(scenario: str, controller: str, backend: str, seed: int, scale: float, duration: float,
               measure_start: float, rv_rate: float, checkpoint: str | None = None, device: str = "cpu",
-              plugin: str | None = None) -> dict:
+              plugin: str | None = None, light_options: dict | None = None) -> dict:
     """One run; returns the flat metrics (``METRIC_COLUMNS``, per-intersection arrays as
     text), ``sumo_version`` and ``wall_s`` (seconds in the run loop) / ``wall_total_s``
     (build + run + close). ``controller`` is a built-in name, run by the checkpoint or
-    plug-in spec when one is given. Module-level, so it runs in a spawned process for SUMO."""
+    plug-in spec when one is given; ``light_options`` are engine config fields for a light
+    run (:attr:`ValidateArgs.light_options`). Module-level, so it runs in a spawned process
+    for SUMO."""
     from narl_highway.controllers import resolve_controller, run_episode
 
     t_total = time.perf_counter()
@@ -174,7 +271,8 @@ def run_point(scenario: str, controller: str, backend: str, seed: int, scale: fl
 
         torch.set_num_threads(1)
     ep = run_episode(scenario, res, backend=backend, seed=seed, duration=duration, measure_start=measure_start,
-                     rv_rate=rv_rate if res.answers_rvs else 0.0, demand_scale=scale, device=device)
+                     rv_rate=rv_rate if res.answers_rvs else 0.0, demand_scale=scale, device=device,
+                     **((light_options or {}) if backend == "light" else {}))
     out = _flat(ep.metrics)
     out["wall_s"] = ep.wall_s
     out["wall_total_s"] = time.perf_counter() - t_total
@@ -210,7 +308,8 @@ def _point_kwargs(args: ValidateArgs, controller: str, scale: float, seed: int, 
     return dict(scenario=args.scenario, controller=controller, backend=backend, seed=int(seed), scale=float(scale),
                 duration=float(args.duration), measure_start=args.measure_start, rv_rate=float(args.rv_rate),
                 checkpoint=args.checkpoints.get(controller) or None, device=args.device,
-                plugin=args.plugins.get(controller) or None)
+                plugin=args.plugins.get(controller) or None,
+                **({"light_options": dict(args.light_options)} if backend == "light" and args.light_options else {}))
 
 
 def run_missing(args: ValidateArgs, rows: list[dict], csv_path: str | Path, runner: Callable = run_point,

@@ -22,6 +22,7 @@ class EngineConfig:
     held_rv_approach: str = "registered"  # in rv mode, an RV told Stop as a foe of others: 'registered' (it counts as approaching its controlled link like any vehicle, by its speed) | 'none' (it approaches no link at or beyond its controlled line, as SUMO's vehicle with a stop ahead registers no approach beyond it: no foe yields to it until its Go; docs/fidelity.md)
     lane_change: str = "none"  # lane changes along an edge: 'none' (a vehicle keeps the lane it entered the edge on) | 'pass_standing' (a vehicle whose leader stands within 50 m moves to a free neighbouring lane that leads on as far, as SUMO's speed-gain change lets a queued vehicle pass one waiting at a yielding line; engine/lanechange.py, docs/fidelity.md)
     conflict_timing: str = "timed"  # what an entry conflict counts: 'occupancy' (a foe inside short of the crossing point and a threat there; before engine revision 9) | 'timed' (such a foe that is still there when the entering vehicle could first reach the point)
+    standing_foes: str = "ignore"  # a priority foe standing (or slower than 1 m/s) at the front of its lane: 'ignore' (default: not counted as approaching) | 'request' (within SUMO's registration reach of its line it counts as arriving, accelerating, as SUMO's vehicle sets its request on the link ahead whatever its speed; not an RV held by its Stop, nor a foe that yields to the vehicle's link too; docs/fidelity.md)
     time_to_impatience: float = 0.0  # s stood still (speed < waiting_speed, without a break) after which a yielding vehicle is fully impatient, as SUMO's --time-to-impatience (SUMO's default and the SUMO backend's: 300); 0 (default) disables it: with it the light engine lets side roads through where SUMO holds them (docs/fidelity.md)
     approach_horizon: float = 200.0  # m: vehicles farther from a link are not counted as approaching it (at 19 m/s: 10 s, more than a minor-road vehicle needs to clear two major streams)
     depart_speed: float = 0.0  # m/s at insertion (SUMO's default departSpeed=0)
@@ -65,6 +66,8 @@ class EngineConfig:
             raise ValueError(f"engine config: held_rv_approach must be 'registered' or 'none', got {self.held_rv_approach!r}")
         if self.lane_change not in ("none", "pass_standing"):
             raise ValueError(f"engine config: lane_change must be 'none' or 'pass_standing', got {self.lane_change!r}")
+        if self.standing_foes not in ("ignore", "request"):
+            raise ValueError(f"engine config: standing_foes must be 'ignore' or 'request', got {self.standing_foes!r}")
         if self.conflict_timing not in ("occupancy", "timed"):
             raise ValueError(f"engine config: conflict_timing must be 'occupancy' or 'timed', got {self.conflict_timing!r}")
         if self.junction_mode not in JUNCTION_MODES:

@@ -145,13 +145,16 @@ class Engine:
         self._link_minor = np.zeros(g.n_links, bool)
         self._link_minor[owner[g.foe_yield & (g.foe_cross_self < self._link_wait[owner])]] = True
         # right of way's static tables and rule parameters (kernels.junction_blocked)
+        # per foe pair (i, j): does j yield to i too (the reverse pair's response bit)
+        foe_yield_back = np.where(g.foe_reverse >= 0, g.foe_yield[np.maximum(g.foe_reverse, 0)], False)
         self._junction_tables = JunctionTables(
             self._link_ctrl, self._wait_lane, self._link_wait, g.link_length, g.lane_link, g.lane_link_offset,
-            g.foe_ptr, g.foe_link, g.foe_yield, g.foe_cross_self, g.foe_cross_other, g.lane_speed)
+            g.foe_ptr, g.foe_link, g.foe_yield, foe_yield_back, g.foe_cross_self, g.foe_cross_other, g.lane_speed)
         self._junction_rules = JunctionRules(
             float(self.dt), float(c.gap_acceptance), float(c.approach_horizon), bool(c.keep_clear), self._rv_mode,
             float(c.waiting_speed), c.yield_clearance == "link", float(c.time_to_impatience),
-            c.leave_speed == "follow", c.foe_arrival == "accelerating", c.inside_foes == "follow")
+            c.leave_speed == "follow", c.foe_arrival == "accelerating", c.inside_foes == "follow",
+            c.standing_foes == "request")
         self.metrics = MetricsRecorder(self)
         self.forced_now = np.zeros(0, np.int64)  # vehicles that made a forced commit in the last step
         self._requests = np.zeros(0, np.int64)

@@ -661,10 +661,12 @@ VehicleState = namedtuple("VehicleState", "lane pos speed accel decel emergency 
 #: static junction tables: per link its controlled intersection, wait lane and wait point
 #: and length; per lane its link and offset in it; the foe pairs (CSR by link)
 JunctionTables = namedtuple("JunctionTables", "link_ctrl wait_lane link_wait link_length lane_link lane_link_offset "
-                                              "foe_ptr foe_link foe_yield foe_cross_self foe_cross_other lane_speed")
+                                              "foe_ptr foe_link foe_yield foe_yield_back foe_cross_self foe_cross_other "
+                                              "lane_speed")
 #: the rule parameters (EngineConfig), as numbers
 JunctionRules = namedtuple("JunctionRules", "dt gap_acceptance approach_horizon keep_clear rv_mode waiting_speed "
-                                            "clear_link time_to_impatience leave_follow foe_accelerating inside_follow")
+                                            "clear_link time_to_impatience leave_follow foe_accelerating inside_follow "
+                                            "standing_request")
 
 
 @njit(cache=True)
@@ -711,9 +713,9 @@ def junction_blocked(decisions, approaches, link_sig, lane_rear, lane_rear_speed
     (lane, pos, speed, accel, decel, emergency, length, min_gap, is_rv, rv_cmd, committed, entered_go,
      stand_time, tau, delta, speed_factor) = vehicles
     (link_ctrl, wait_lane, link_wait, link_length, lane_link, lane_link_offset, foe_ptr, foe_link, foe_yield,
-     foe_cross_self, foe_cross_other, lane_speed) = tables
+     foe_yield_back, foe_cross_self, foe_cross_other, lane_speed) = tables
     (dt, gap_acceptance, approach_horizon, keep_clear, rv_mode, waiting_speed, clear_link, time_to_impatience,
-     leave_follow, foe_accelerating, inside_follow) = rules
+     leave_follow, foe_accelerating, inside_follow, standing_request) = rules
     n_links = foe_ptr.shape[0] - 1
     n = veh.shape[0]
     blocked = np.zeros(n, np.bool_)
@@ -728,39 +730,54 @@ def junction_blocked(decisions, approaches, link_sig, lane_rear, lane_rear_speed
     impatient = time_to_impatience > 0.0
     link_eta = np.full(n_links, np.inf)
     link_eta_braking = np.full(n_links, np.inf)
+    # standing_foes='request' (an option, off): a front vehicle standing (or slower than
+    # 1 m/s) within SUMO's registration reach of its line requests to pass, as SUMO's
+    # vehicle sets its request on the link ahead whatever its speed; it arrives
+    # accelerating. Not an RV held by its Stop (its stop ahead ends its look-ahead)
+    link_eta_standing = np.full(n_links, np.inf)
     for i in range(app_veh.shape[0]):
         a = app_veh[i]
         v = speed[a]
         for j in range(app_link.shape[1]):
             lk = app_link[i, j]
             d = app_dist[i, j]
+            if lk < 0 or d >= approach_horizon:
+                continue
+            if standing_request and j == 0 and v <= 1.0:
+                if is_rv[a] and rv_cmd[a] == STOP and not committed[a]:
+                    continue
+                vn = v + accel[a] * dt
+                if d <= vn * dt + vn * vn / (2.0 * decel[a]) + vn * tau[a]:
+                    t = _time_to_cover(max(d, 0.0), v, accel[a])
+                    if t < link_eta_standing[lk]:
+                        link_eta_standing[lk] = t
+                continue
             if foe_accelerating:
                 # foe_arrival='accelerating' (an option, off): SUMO's arrival estimate,
                 # accelerating towards its desired speed, so a slow or starting foe counts;
                 # a standing one does not (its queue or a Stop holds it)
-                if lk < 0 or d >= approach_horizon or v < waiting_speed:
+                if v < waiting_speed:
                     continue
                 vm = max(lane_speed[lane[a]] * speed_factor[a], v, 0.1)
                 d_acc = (vm * vm - v * v) / (2.0 * accel[a])
                 t = _time_to_cover(d, v, accel[a]) if d <= d_acc else (vm - v) / accel[a] + (d - d_acc) / vm
-                if t < link_eta[lk]:
-                    link_eta[lk] = t
-                continue
-            if lk >= 0 and v > 1.0 and d < approach_horizon:
+            elif v > 1.0:
                 t = d / v
-                if t < link_eta[lk]:
-                    link_eta[lk] = t
-                if not impatient:
-                    continue
-                # it sees a vehicle that enters now one step later, so it must be able
-                # to stop comfortably from there
-                if v * v <= 2.0 * decel[a] * (d - v * dt):
-                    tb = t + IMPATIENCE_BRAKING_DELAY
-                else:  # it cannot: it arrives braking, at sqrt(v2)
-                    v2 = max(v * v - 2.0 * decel[a] * d, 0.0)
-                    tb = max(t, d / (0.5 * (v + np.sqrt(v2))))
-                if tb < link_eta_braking[lk]:
-                    link_eta_braking[lk] = tb
+            else:
+                continue
+            if t < link_eta[lk]:
+                link_eta[lk] = t
+            if not impatient:
+                continue
+            # it sees a vehicle that enters now one step later, so it must be able
+            # to stop comfortably from there
+            if v * v <= 2.0 * decel[a] * (d - v * dt):
+                tb = t + IMPATIENCE_BRAKING_DELAY
+            else:  # it cannot: it arrives braking, at sqrt(v2)
+                v2 = max(v * v - 2.0 * decel[a] * d, 0.0)
+                tb = max(t, d / (0.5 * (v + np.sqrt(v2))))
+            if tb < link_eta_braking[lk]:
+                link_eta_braking[lk] = tb
     for i in range(n):
         x = veh[i]
         v = speed[x]
@@ -817,6 +834,11 @@ def junction_blocked(decisions, approaches, link_sig, lane_rear, lane_rear_speed
                 else:  # time to reach and clear the crossing point, accelerating from v
                     t_clear = _time_to_cover(max(d_link[i] + cs, 0.0) + length[x], v, accel[x])
                 eta = link_eta[f] if imp <= 0.0 else (1.0 - imp) * link_eta[f] + imp * link_eta_braking[f]
+                # a standing foe can always stop, so an impatient vehicle counts it
+                # IMPATIENCE_BRAKING_DELAY x impatience later (SUMO's arrivalTimeBraking); not
+                # one that yields to this link too (each would wait for the other)
+                if standing_request and not foe_yield_back[r]:
+                    eta = min(eta, link_eta_standing[f] + imp * IMPATIENCE_BRAKING_DELAY)
                 if eta < t_clear + gap_acceptance:
                     yld = True
         b = occ or yld
