@@ -433,10 +433,12 @@ def test_an_rv_told_stop_is_no_approaching_foe_with_held_rv_approach_none(tmp_pa
 
 def _minor_blocked_by_a_standing_foe(request: bool, foe_dist: float = 0.3, foe_held_rv: bool = False,
                                      ego_stood: float = 0.0, mutual: bool = False, foe_speed: float = 0.0,
-                                     accelerating: bool = False) -> bool:
+                                     accelerating: bool = False, foe_inside_at: float | None = None,
+                                     hold_link: bool = False) -> bool:
     """The entry test alone (kernels.junction_blocked) on two links of one junction: the
     ego stands at the line of link 0, which yields to link 1, where a foe stands
-    ``foe_dist`` m before its line. Is the ego held?"""
+    ``foe_dist`` m before its line (or, with ``foe_inside_at``, inside link 1 with its front
+    that far along it). Is the ego held?"""
     from narl_highway.engine.kernels import (Approaches, JunctionDecisions, JunctionRules, JunctionTables,
                                              VehicleState, junction_blocked)
     from narl_highway.semantics import STOP
@@ -444,19 +446,23 @@ def _minor_blocked_by_a_standing_foe(request: bool, foe_dist: float = 0.3, foe_h
     f64, i64, b = (lambda *x: np.array(x, np.float64)), (lambda *x: np.array(x, np.int64)), (lambda *x: np.array(x, bool))
     inf = np.inf
     decisions = JunctionDecisions(i64(0), i64(0), f64(0.3), f64(0.3), f64(0.0), f64(inf), b(False), i64(2))
-    approaches = Approaches(i64(0, 1), i64(0, 1).reshape(2, 1), f64(0.3, foe_dist).reshape(2, 1))
-    vehicles = VehicleState(i64(0, 1).astype(np.int32), f64(99.7, 100 - foe_dist), f64(0.0, foe_speed), f64(2.6, 2.6),
+    inside = foe_inside_at is not None
+    approaches = Approaches(i64(0, 1), i64(0, -1 if inside else 1).reshape(2, 1), f64(0.3, foe_dist).reshape(2, 1))
+    vehicles = VehicleState(i64(0, 3 if inside else 1).astype(np.int32), f64(99.7, foe_inside_at if inside else 100 - foe_dist),
+                            f64(0.0, foe_speed), f64(2.6, 2.6),
                             f64(4.5, 4.5), f64(9.0, 9.0), f64(5.0, 5.0), f64(2.5, 2.5), b(False, foe_held_rv),
                             np.array([-1, STOP if foe_held_rv else -1], np.int8), b(False, False), b(False, False),
                             f64(ego_stood, 0.0), f64(1.0, 1.0), f64(4.0, 4.0), f64(1.0, 1.0))
+    lane_link = np.array([-1, -1, -1, 1], np.int32)  # lane 3: the internal lane of link 1
     tables = JunctionTables(np.array([0, 0], np.int32), np.array([-1, -1], np.int32), f64(inf, inf), f64(20.0, 20.0),
-                            np.full(4, -1, np.int32), np.zeros(4), i64(0, 1, 2).astype(np.int32),
+                            lane_link, np.zeros(4), i64(0, 1, 2).astype(np.int32),
                             i64(1, 0).astype(np.int32), b(True, mutual), b(mutual, True), f64(10.0, 10.0),
                             f64(10.0, 10.0), np.full(4, 14.0))
     rules = JunctionRules(1.0, 1.0, 200.0, True, True, 0.1, True, 300.0 if ego_stood else 0.0, False, accelerating,
-                          False, request)
+                          False, request, hold_link)
+    mem_ptr, members = (i64(0, 0, 1), i64(1)) if inside else (np.zeros(3, np.int64), np.zeros(0, np.int64))
     blocked, _ = junction_blocked(decisions, approaches, np.array([-1, -1], np.int8), np.full(4, inf), np.zeros(4),
-                                  np.zeros(3, np.int64), np.zeros(0, np.int64), vehicles, tables, rules)
+                                  mem_ptr, members, vehicles, tables, rules)
     return bool(blocked[0])
 
 
@@ -485,3 +491,14 @@ def test_an_impatient_vehicle_still_counts_foes_with_foe_arrival_accelerating():
     for accelerating in (False, True):
         assert _minor_blocked_by_a_standing_foe(request=False, foe_dist=30.0, foe_speed=10.0, ego_stood=3.0,
                                                 accelerating=accelerating)
+
+
+def test_a_foe_past_the_crossing_holds_until_it_has_left_its_link_with_inside_foes_hold_link():
+    # SUMO keeps a vehicle's approach registered on its link until it has left it, and a
+    # minor link waits for every registered foe; the engine by default lets the minor
+    # vehicle go once the foe's rear is past the crossing point (10 m along its 20 m link)
+    assert _minor_blocked_by_a_standing_foe(request=False, foe_inside_at=12.0, foe_speed=10.0)  # rear short of it
+    assert not _minor_blocked_by_a_standing_foe(request=False, foe_inside_at=18.0, foe_speed=10.0)
+    assert _minor_blocked_by_a_standing_foe(request=False, foe_inside_at=18.0, foe_speed=10.0, hold_link=True)
+    with pytest.raises(ValueError, match="inside_foes"):
+        make_engine("grid-2x2", duration=10.0, junction_mode="priority", inside_foes="wait")

@@ -17,7 +17,7 @@ class EngineConfig:
     yield_clearance: str = "link"  # what a yielding vehicle must clear before a priority foe arrives: 'crossing' (the crossing point) | 'link' (the whole link part it decides for, as SUMO's MSLink::blockedByFoe)
     leave_speed: str = "free"  # a yielding vehicle's speed leaving the link, for its leave time: 'free' (accelerating freely) | 'follow' (SUMO's adaptLeaveSpeed: capped at the speed it can follow the vehicle ahead with, and the leave time at the mean of arrival and leave speeds, as MSLink::getLeaveTime; measured and not kept: docs/fidelity.md)
     foe_arrival: str = "current"  # when an approaching priority foe reaches its line: 'current' (at its current speed; foes below 1 m/s not counted) | 'accelerating' (accelerating towards its desired speed, so slow and starting foes count, as SUMO's arrival estimate; measured and not kept: docs/fidelity.md)
-    inside_foes: str = "hold"  # a foe inside the junction short of the crossing point: 'hold' (it holds a vehicle at its line until it clears) | 'follow' (SUMO's internal-lane leaders: the vehicle enters and brakes for it inside, following it or halting short of the crossing point; docs/fidelity.md)
+    inside_foes: str = "hold"  # a foe inside the junction: 'hold' (one short of the crossing point holds a vehicle at its line until it clears the point) | 'hold_link' (one on a link the vehicle yields to holds it until it has left that link's first internal lane, as SUMO keeps a vehicle's approach registered on its entry link until it has left it; measured and not kept: docs/fidelity.md) | 'follow' (SUMO's internal-lane leaders: the vehicle enters and brakes for it inside, following it or halting short of the crossing point; docs/fidelity.md)
     foe_visibility: float = 0.0  # m: on a link that yields, a vehicle farther than this from its line approaches as if to halt there even when its way is free (SUMO's foe visibility distance, 4.5 m unless the net sets one); 0 (default) disables it (docs/fidelity.md)
     held_rv_approach: str = "registered"  # in rv mode, an RV told Stop as a foe of others: 'registered' (it counts as approaching its controlled link like any vehicle, by its speed) | 'none' (it approaches no link at or beyond its controlled line, as SUMO's vehicle with a stop ahead registers no approach beyond it: no foe yields to it until its Go; docs/fidelity.md)
     lane_change: str = "none"  # lane changes along an edge: 'none' (a vehicle keeps the lane it entered the edge on) | 'pass_standing' (a vehicle whose leader stands within 50 m moves to a free neighbouring lane that leads on as far, as SUMO's speed-gain change lets a queued vehicle pass one waiting at a yielding line; engine/lanechange.py, docs/fidelity.md)
@@ -60,8 +60,8 @@ class EngineConfig:
         if not (isinstance(self.foe_visibility, (int, float)) and 0 <= self.foe_visibility <= 100):
             raise ValueError(f"engine config: foe_visibility must be a distance in [0, 100] m (0 disables it), "
                              f"got {self.foe_visibility!r}")
-        if self.inside_foes not in ("hold", "follow"):
-            raise ValueError(f"engine config: inside_foes must be 'hold' or 'follow', got {self.inside_foes!r}")
+        if self.inside_foes not in ("hold", "hold_link", "follow"):
+            raise ValueError(f"engine config: inside_foes must be 'hold', 'hold_link' or 'follow', got {self.inside_foes!r}")
         if self.held_rv_approach not in ("registered", "none"):
             raise ValueError(f"engine config: held_rv_approach must be 'registered' or 'none', got {self.held_rv_approach!r}")
         if self.lane_change not in ("none", "pass_standing"):

@@ -666,7 +666,7 @@ JunctionTables = namedtuple("JunctionTables", "link_ctrl wait_lane link_wait lin
 #: the rule parameters (EngineConfig), as numbers
 JunctionRules = namedtuple("JunctionRules", "dt gap_acceptance approach_horizon keep_clear rv_mode waiting_speed "
                                             "clear_link time_to_impatience leave_follow foe_accelerating inside_follow "
-                                            "standing_request")
+                                            "standing_request inside_hold_link")
 
 
 @njit(cache=True)
@@ -715,7 +715,7 @@ def junction_blocked(decisions, approaches, link_sig, lane_rear, lane_rear_speed
     (link_ctrl, wait_lane, link_wait, link_length, lane_link, lane_link_offset, foe_ptr, foe_link, foe_yield,
      foe_yield_back, foe_cross_self, foe_cross_other, lane_speed) = tables
     (dt, gap_acceptance, approach_horizon, keep_clear, rv_mode, waiting_speed, clear_link, time_to_impatience,
-     leave_follow, foe_accelerating, inside_follow, standing_request) = rules
+     leave_follow, foe_accelerating, inside_follow, standing_request, inside_hold_link) = rules
     n_links = foe_ptr.shape[0] - 1
     n = veh.shape[0]
     blocked = np.zeros(n, np.bool_)
@@ -826,6 +826,14 @@ def junction_blocked(decisions, approaches, link_sig, lane_rear, lane_rear_speed
                     # a foe with priority over this link (no signal here), halted inside short
                     # of the crossing, may move on at any moment: wait for it to clear
                     if foe_yield[r] and s < 0 and lane_link_offset[lane[o]] + pos[o] - length[o] < foe_cross_other[r]:
+                        occ = True
+                        break
+                    # inside_foes='hold_link' (an option, off): a foe it yields to holds it
+                    # until the foe has left the first internal lane of its link, past the
+                    # crossing point too (SUMO keeps a vehicle's approach registered on its
+                    # entry link, which ends with that lane, until it has left it, and a
+                    # minor link waits for every registered foe: blockedByFoe)
+                    if inside_hold_link and foe_yield[r] and s != SIG_GREEN_MAJOR and lane_link_offset[lane[o]] <= 0.0:
                         occ = True
                         break
             if foe_yield[r] and not yld and link_sig[f] != SIG_RED:
