@@ -190,3 +190,29 @@ def test_failed_runs_are_recorded_and_retried(tmp_path, monkeypatch):
     r = vs.run_suite(args, progress=False, runner=flaky_sumo_runner)
     assert not r["complete"] and [lab for lab, _ in r["failed"]] == ["fcfs x1 seed 0 sumo"]
     assert "injected first failure" in r["failed"][0][1]
+
+
+def test_suite_light_options_take_the_sumo_rows_of_another_folder(tmp_path):
+    # the suite judged under a rule: every network's SUMO rows come from the base folder
+    # (the runner would fail on any SUMO point: it is a closure, which a spawned process
+    # cannot receive), only the light runs are made, and the report names the rule
+    small = dict(scenarios=("grid-2x2", "cologne1"), controllers=("hv_unsignalized",))
+    base = vs.resolve_suite_args(True, out_dir=str(tmp_path / "base"), **small)
+    vs.run_suite(base, progress=False)
+    made = []
+
+    def light_only(**kw):
+        from narl_highway.validation.sweep import run_point
+
+        made.append((kw["scenario"], kw["backend"], kw.get("light_options")))
+        return run_point(**kw)
+
+    rule = {"foe_visibility": 4.5}
+    args = vs.resolve_suite_args(True, out_dir=str(tmp_path / "fv"), light_options=rule,
+                                 sumo_rows_from=str(tmp_path / "base"), **small)
+    r = vs.run_suite(args, progress=False, runner=light_only)
+    assert r["complete"] and sorted(made) == [("cologne1", "light", rule), ("grid-2x2", "light", rule)]
+    old = {(x["scenario"], x["backend"]): x for x in read_rows(tmp_path / "base" / "results.csv")}
+    new = {(x["scenario"], x["backend"]): x for x in read_rows(tmp_path / "fv" / "results.csv")}
+    assert all(new[k]["mean_waiting"] == old[k]["mean_waiting"] for k in old if k[1] == "sumo")
+    assert "`foe_visibility=4.5`" in (tmp_path / "fv" / "report.md").read_text()
