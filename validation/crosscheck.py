@@ -68,7 +68,7 @@ def run_validation(args: ValidateArgs, progress: bool = True, runner: Callable |
     check_settings(out, {"checkpoints": {**checkpoint_digests(args.checkpoints), **plugin_digests(args.plugins)},
                          "light_options": dict(args.light_options)}, defaults={"light_options": {}})
     rows = read_rows(csv_path)
-    if args.sumo_rows_from and adopt_sumo_rows(args, rows, args.sumo_rows_from):
+    if args.sumo_rows_from and adopt_sumo_rows([args], rows, args.sumo_rows_from):
         write_rows(csv_path, rows)
     ok_before = {row_key(r) for r in rows if r["status"] == "ok"}
     finished_before = sum(args.key(*p) in ok_before for p in args.points())  # failed ones are retried

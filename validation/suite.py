@@ -119,10 +119,8 @@ def run_suite(args: SuiteArgs, progress: bool = True, runner: Callable | None = 
     check_settings(out, {"checkpoints": checkpoint_digests(args.base.checkpoints),
                          "light_options": dict(args.base.light_options)}, defaults={"light_options": {}})
     rows = read_rows(csv_path)
-    if args.base.sumo_rows_from:
-        adopted = sum(adopt_sumo_rows(a, rows, args.base.sumo_rows_from) for a in args.networks())
-        if adopted:
-            write_rows(csv_path, rows)
+    if args.base.sumo_rows_from and adopt_sumo_rows(args.networks(), rows, args.base.sumo_rows_from):
+        write_rows(csv_path, rows)
     jobs = [(a, p) for a in args.networks() for p in todo_points(a, rows)]
     finished_before = len(args.points()) - len(jobs)
     executed, failed = run_jobs(jobs, rows, csv_path, runner or run_point, progress, executor=executor,

@@ -34,7 +34,7 @@ from narl_highway.fileio import atomic_write_text
 from narl_highway.plots import pyplot, save_png
 
 from .agreement import PAIR_CONFIDENCE, _paired_difference, aggregate, kendall, ok_runs, pearson, spearman
-from .report import _f, _label_m
+from .report import _f, _label_m, light_options_line
 from .sweep import BACKENDS, HV_ONLY, label, missing_points
 
 __all__ = ["MIN_CORRELATION_POINTS", "PAIR_SEEDS_ADVISED", "TARGETS", "network_stats", "pooled_stats",
@@ -275,8 +275,6 @@ def _header(args, missing) -> list[str]:
           f"the last {b.measure_last:g} s measured. Same departures on both backends per (network, controller, scale, "
           f"seed). {n - len(missing)} of {n} runs in `{b.out_dir}/results.csv`."]
     if b.light_options:
-        from .report import light_options_line
-
         L.append(light_options_line(b.light_options))
     return L
 

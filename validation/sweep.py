@@ -13,19 +13,21 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import numpy as np
 
 from narl_highway.controllers import junction_mode
+from narl_highway.engine.config import EngineConfig
 from narl_highway.fileio import atomic_write_csv
-from narl_highway.results_folder import read_results_csv
+from narl_highway.results_folder import ENGINE_REVISION, folder_settings, read_results_csv
 
 __all__ = ["ValidateArgs", "QUICK", "FULL", "RULE_CONTROLLERS", "HV_ONLY", "BACKENDS", "KEY_COLUMNS",
-           "METRIC_COLUMNS", "COLUMNS", "resolve_args", "check_light_options", "parse_light_options", "adopt_sumo_rows", "preflight", "run_point", "run_missing", "missing_points",
-           "label", "row_key", "read_rows", "write_rows", "run_jobs", "todo_points"]
+           "METRIC_COLUMNS", "COLUMNS", "resolve_args", "check_light_options", "parse_light_options",
+           "adopt_sumo_rows", "preflight", "run_point", "run_missing", "missing_points", "label", "row_key",
+           "read_rows", "write_rows", "run_jobs", "todo_points"]
 
 #: controller -> (junction mode, uses the RV rate, rule controller name or None), from the
 #: one name -> mode mapping (narl_highway.controllers.junction_mode)
@@ -150,10 +152,6 @@ _RUN_OWNED = ("junction_mode", "step_length", "measure_start", "measure_end", "h
 def check_light_options(options: dict) -> None:
     """A clear error for light options that are not engine config fields, are set by the
     validation itself, or have values the engine refuses."""
-    from dataclasses import fields, replace
-
-    from narl_highway.engine.config import EngineConfig
-
     known = {f.name for f in fields(EngineConfig)} - set(_RUN_OWNED)
     for k in options:
         if k in _RUN_OWNED:
@@ -181,10 +179,6 @@ def parse_light_options(items: Sequence[str]) -> dict[str, Any]:
                 out[key] = float(text)
             except ValueError:
                 out[key] = text
-    from dataclasses import fields
-
-    from narl_highway.engine.config import EngineConfig
-
     ints = {f.name for f in fields(EngineConfig) if type(f.default) is int}
     for k, v in out.items():  # a count given as 8 is the int the engine expects
         if k in ints and isinstance(v, float) and v.is_integer():
@@ -193,21 +187,17 @@ def parse_light_options(items: Sequence[str]) -> dict[str, Any]:
     return out
 
 
-def adopt_sumo_rows(args: ValidateArgs, rows: list[dict], source: str | Path) -> int:
-    """Copy the ok SUMO rows of ``source``'s results for the requested points of ``args``
-    into ``rows`` where ``rows`` has none ok; returns how many. ``source`` must have been
-    made on this engine revision (its SUMO backend)."""
-    import json
-
-    from narl_highway.results_folder import ENGINE_REVISION
-
+def adopt_sumo_rows(networks: Sequence[ValidateArgs], rows: list[dict], source: str | Path) -> int:
+    """Copy the ok SUMO rows of ``source``'s results for the requested points of
+    ``networks`` (one :class:`ValidateArgs` per network) into ``rows`` where ``rows`` has
+    none ok; returns how many. ``source`` must have been made on this engine revision (its
+    SUMO backend)."""
     source = Path(source)
-    settings = source / "settings.json"
-    rev = json.loads(settings.read_text()).get("engine_revision") if settings.is_file() else None
+    rev = folder_settings(source).get("engine_revision")
     if rev != ENGINE_REVISION:
         raise ValueError(f"{source} was made on engine revision {rev}, this is {ENGINE_REVISION}: its SUMO rows "
                          "are not this backend's")
-    wanted = {args.key(*p) for p in args.points() if p[3] == "sumo"}
+    wanted = {a.key(*p) for a in networks for p in a.points() if p[3] == "sumo"}
     index = {row_key(r): i for i, r in enumerate(rows)}
     n = 0
     for r in read_rows(source / "results.csv"):
