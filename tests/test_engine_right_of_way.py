@@ -222,6 +222,37 @@ def test_a_yielding_vehicle_behind_a_slow_one_needs_a_longer_gap(tmp_path):
         make_engine(sc, duration=10.0, junction_mode="priority", leave_speed="slow")
 
 
+def _sumo_idm_v(v, gap, lead_v, v0, a, b, tau, delta, s0, steps):
+    """SUMO's MSCFModel_IDM::_v, transcribed step by step (respectMinGap: ``gap`` is the
+    distance to the leader's rear, ``s0`` included in the desired gap)."""
+    for _ in range(steps):
+        s = s0 + max(0.0, v * tau + v * (v - lead_v) / (2.0 * (a * b) ** 0.5))
+        gap = max(gap, 1e-3)
+        acc = a * (1.0 - (v / v0) ** delta - (s * s) / (gap * gap))
+        v = max(0.0, v + acc / steps)
+        gap -= max(0.0, (v - lead_v) / steps)
+    return v
+
+
+def test_the_leave_speed_follows_sumos_idm_in_its_sub_steps():
+    # adaptLeaveSpeed calls the follow speed of SUMO's IDM, which integrates one step in
+    # 1 s / stepping (0.25 s) = 4 parts; behind a vehicle that has just started, 5 m ahead
+    # at 2 m/s, a leave speed of 10 m/s becomes a crawl of 1.29 m/s (by hand: 0, 0.49,
+    # 0.93, 1.29), where one Euler step of 1 s (the rule before) stopped it dead, and its
+    # window (the link at the mean of arrival and leave speed) was twice as long
+    from narl_highway.engine.kernels import IDM_STEPPING, _idm_speed
+
+    assert IDM_STEPPING == 0.25
+    assert _idm_speed(10.0, 5.0, 2.0, 13.89, 2.6, 4.5, 1.0, 4.0, 2.5, 1.0) == pytest.approx(1.2927, abs=1e-4)
+    rng = np.random.default_rng(7)
+    for v, gap, lead_v in zip(rng.uniform(0, 14, 200), rng.uniform(0.5, 80, 200), rng.uniform(0, 14, 200)):
+        ref = _sumo_idm_v(v, gap, lead_v, 13.89, 2.6, 4.5, 1.0, 4.0, 2.5, 4)
+        assert _idm_speed(v, gap, lead_v, 13.89, 2.6, 4.5, 1.0, 4.0, 2.5, 1.0) == pytest.approx(ref, rel=1e-12, abs=1e-12)
+    # a free road: the speed only grows towards v0; a leader at a standstill 1 m ahead: it stops
+    assert 10.0 < _idm_speed(10.0, 1e9, 0.0, 13.89, 2.6, 4.5, 1.0, 4.0, 2.5, 1.0) < 13.89
+    assert _idm_speed(10.0, 1.0, 0.0, 13.89, 2.6, 4.5, 1.0, 4.0, 2.5, 1.0) == 0.0
+
+
 def test_a_starting_priority_foe_counts_by_its_accelerating_arrival(tmp_path):
     # SUMO estimates a foe's arrival accelerating towards its desired speed, so a
     # priority vehicle that has just started 40 m from its line (below 1 m/s, or with an
@@ -434,7 +465,7 @@ def test_an_rv_told_stop_is_no_approaching_foe_with_held_rv_approach_none(tmp_pa
 def _minor_blocked_by_a_standing_foe(request: bool, foe_dist: float = 0.3, foe_held_rv: bool = False,
                                      ego_stood: float = 0.0, mutual: bool = False, foe_speed: float = 0.0,
                                      accelerating: bool = False, foe_inside_at: float | None = None,
-                                     hold_link: bool = False) -> bool:
+                                     hold_link: bool = False, timed: bool = False) -> bool:
     """The entry test alone (kernels.junction_blocked) on two links of one junction: the
     ego stands at the line of link 0, which yields to link 1, where a foe stands
     ``foe_dist`` m before its line (or, with ``foe_inside_at``, inside link 1 with its front
@@ -459,7 +490,7 @@ def _minor_blocked_by_a_standing_foe(request: bool, foe_dist: float = 0.3, foe_h
                             i64(1, 0).astype(np.int32), b(True, mutual), b(mutual, True), f64(10.0, 10.0),
                             f64(10.0, 10.0), np.full(4, 14.0))
     rules = JunctionRules(1.0, 1.0, 200.0, True, True, 0.1, True, 300.0 if ego_stood else 0.0, False, accelerating,
-                          False, request, hold_link)
+                          False, request, hold_link, timed)
     mem_ptr, members = (i64(0, 0, 1), i64(1)) if inside else (np.zeros(3, np.int64), np.zeros(0, np.int64))
     blocked, _ = junction_blocked(decisions, approaches, np.array([-1, -1], np.int8), np.full(4, inf), np.zeros(4),
                                   mem_ptr, members, vehicles, tables, rules)
@@ -502,3 +533,21 @@ def test_a_foe_past_the_crossing_holds_until_it_has_left_its_link_with_inside_fo
     assert _minor_blocked_by_a_standing_foe(request=False, foe_inside_at=18.0, foe_speed=10.0, hold_link=True)
     with pytest.raises(ValueError, match="inside_foes"):
         make_engine("grid-2x2", duration=10.0, junction_mode="priority", inside_foes="wait")
+
+
+def test_a_foe_leaving_the_crossing_does_not_hold_with_inside_timing_timed():
+    # SUMO lets a minor vehicle in behind a foe that is leaving the crossing (it brakes for
+    # it inside, if need be). The crossing is 10 m along both links; the ego stands 0.3 m
+    # before its line, so it could reach the point in sqrt(2 x 10.3 / 2.6) = 2.8 s. A foe
+    # inside with its rear 6 m short of the point (front at 9 m, 5 m long) clears it in
+    # 0.5 s at 12 m/s and 3 s at 2 m/s: with 'timed' only a foe that clears it more than
+    # gap_acceptance (1 s) before the ego's arrival lets the ego go
+    assert _minor_blocked_by_a_standing_foe(request=False, foe_inside_at=9.0, foe_speed=12.0)  # 'occupancy'
+    assert not _minor_blocked_by_a_standing_foe(request=False, foe_inside_at=9.0, foe_speed=12.0, timed=True)
+    assert _minor_blocked_by_a_standing_foe(request=False, foe_inside_at=9.0, foe_speed=2.0, timed=True)
+    assert _minor_blocked_by_a_standing_foe(request=False, foe_inside_at=9.0, foe_speed=0.0, timed=True)  # halted
+    # the timing releases what hold_link would still hold too: the foe has not left its link
+    assert not _minor_blocked_by_a_standing_foe(request=False, foe_inside_at=9.0, foe_speed=12.0, timed=True,
+                                                hold_link=True)
+    with pytest.raises(ValueError, match="inside_timing"):
+        make_engine("grid-2x2", duration=10.0, junction_mode="priority", inside_timing="late")

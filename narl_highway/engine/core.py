@@ -154,7 +154,7 @@ class Engine:
             float(self.dt), float(c.gap_acceptance), float(c.approach_horizon), bool(c.keep_clear), self._rv_mode,
             float(c.waiting_speed), c.yield_clearance == "link", float(c.time_to_impatience),
             c.leave_speed == "follow", c.foe_arrival == "accelerating", c.inside_foes == "follow",
-            c.standing_foes == "request", c.inside_foes == "hold_link")
+            c.standing_foes == "request", c.inside_foes == "hold_link", c.inside_timing == "timed")
         self.metrics = MetricsRecorder(self)
         self.forced_now = np.zeros(0, np.int64)  # vehicles that made a forced commit in the last step
         self._requests = np.zeros(0, np.int64)
