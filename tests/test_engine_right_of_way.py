@@ -465,7 +465,7 @@ def test_an_rv_told_stop_is_no_approaching_foe_with_held_rv_approach_none(tmp_pa
 def _minor_blocked_by_a_standing_foe(request: bool, foe_dist: float = 0.3, foe_held_rv: bool = False,
                                      ego_stood: float = 0.0, mutual: bool = False, foe_speed: float = 0.0,
                                      accelerating: bool = False, foe_inside_at: float | None = None,
-                                     hold_link: bool = False, timed: bool = False) -> bool:
+                                     hold_link: bool = False, timed: bool = False, equal: bool = False) -> bool:
     """The entry test alone (kernels.junction_blocked) on two links of one junction: the
     ego stands at the line of link 0, which yields to link 1, where a foe stands
     ``foe_dist`` m before its line (or, with ``foe_inside_at``, inside link 1 with its front
@@ -488,7 +488,7 @@ def _minor_blocked_by_a_standing_foe(request: bool, foe_dist: float = 0.3, foe_h
     tables = JunctionTables(np.array([0, 0], np.int32), np.array([-1, -1], np.int32), f64(inf, inf), f64(20.0, 20.0),
                             lane_link, np.zeros(4), i64(0, 1, 2).astype(np.int32),
                             i64(1, 0).astype(np.int32), b(True, mutual), b(mutual, True), f64(10.0, 10.0),
-                            f64(10.0, 10.0), np.full(4, 14.0))
+                            f64(10.0, 10.0), np.full(4, 14.0), b(equal, equal))
     rules = JunctionRules(1.0, 1.0, 200.0, True, True, 0.1, True, 300.0 if ego_stood else 0.0, False, accelerating,
                           False, request, hold_link, timed)
     mem_ptr, members = (i64(0, 0, 1), i64(1)) if inside else (np.zeros(3, np.int64), np.zeros(0, np.int64))
@@ -511,6 +511,9 @@ def test_a_standing_priority_foe_requests_its_link_with_standing_foes_request():
     assert not _minor_blocked_by_a_standing_foe(request=True, ego_stood=300.0)
     # a foe that yields to the ego's link too is not counted (each would wait for the other)
     assert not _minor_blocked_by_a_standing_foe(request=True, mutual=True)
+    # nor at a right-before-left junction (SUMO's equal links): there standing requests would
+    # wait for each other in a ring, which SUMO breaks by withdrawing one
+    assert not _minor_blocked_by_a_standing_foe(request=True, equal=True)
     with pytest.raises(ValueError, match="standing_foes"):
         make_engine("grid-2x2", duration=10.0, junction_mode="priority", standing_foes="always")
 

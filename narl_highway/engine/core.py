@@ -147,9 +147,13 @@ class Engine:
         # right of way's static tables and rule parameters (kernels.junction_blocked)
         # per foe pair (i, j): does j yield to i too (the reverse pair's response bit)
         foe_yield_back = np.where(g.foe_reverse >= 0, g.foe_yield[np.maximum(g.foe_reverse, 0)], False)
+        # links of right-before-left junctions (SUMO's equal links)
+        link_equal = np.isin(g.junction_type, ("right_before_left", "left_before_right"))[g.link_junction] \
+            if g.n_links else np.zeros(0, bool)
         self._junction_tables = JunctionTables(
             self._link_ctrl, self._wait_lane, self._link_wait, g.link_length, g.lane_link, g.lane_link_offset,
-            g.foe_ptr, g.foe_link, g.foe_yield, foe_yield_back, g.foe_cross_self, g.foe_cross_other, g.lane_speed)
+            g.foe_ptr, g.foe_link, g.foe_yield, foe_yield_back, g.foe_cross_self, g.foe_cross_other, g.lane_speed,
+            link_equal)
         self._junction_rules = JunctionRules(
             float(self.dt), float(c.gap_acceptance), float(c.approach_horizon), bool(c.keep_clear), self._rv_mode,
             float(c.waiting_speed), c.yield_clearance == "link", float(c.time_to_impatience),

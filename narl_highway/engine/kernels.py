@@ -683,7 +683,7 @@ VehicleState = namedtuple("VehicleState", "lane pos speed accel decel emergency 
 #: and length; per lane its link and offset in it; the foe pairs (CSR by link)
 JunctionTables = namedtuple("JunctionTables", "link_ctrl wait_lane link_wait link_length lane_link lane_link_offset "
                                               "foe_ptr foe_link foe_yield foe_yield_back foe_cross_self foe_cross_other "
-                                              "lane_speed")
+                                              "lane_speed link_equal")
 #: the rule parameters (EngineConfig), as numbers
 JunctionRules = namedtuple("JunctionRules", "dt gap_acceptance approach_horizon keep_clear rv_mode waiting_speed "
                                             "clear_link time_to_impatience leave_follow foe_accelerating inside_follow "
@@ -734,7 +734,7 @@ def junction_blocked(decisions, approaches, link_sig, lane_rear, lane_rear_speed
     (lane, pos, speed, accel, decel, emergency, length, min_gap, is_rv, rv_cmd, committed, entered_go,
      stand_time, tau, delta, speed_factor) = vehicles
     (link_ctrl, wait_lane, link_wait, link_length, lane_link, lane_link_offset, foe_ptr, foe_link, foe_yield,
-     foe_yield_back, foe_cross_self, foe_cross_other, lane_speed) = tables
+     foe_yield_back, foe_cross_self, foe_cross_other, lane_speed, link_equal) = tables
     (dt, gap_acceptance, approach_horizon, keep_clear, rv_mode, waiting_speed, clear_link, time_to_impatience,
      leave_follow, foe_accelerating, inside_follow, standing_request, inside_hold_link, inside_timed) = rules
     n_links = foe_ptr.shape[0] - 1
@@ -766,6 +766,11 @@ def junction_blocked(decisions, approaches, link_sig, lane_rear, lane_rear_speed
                 continue
             if standing_request and j == 0 and v <= 1.0:
                 if is_rv[a] and rv_cmd[a] == STOP and not committed[a]:
+                    continue
+                # nor at a right-before-left junction, where standing requests would wait for
+                # each other in a ring: SUMO withdraws a request there when it finds one
+                # (circular yielding on its equal links, MSVehicle::planMoveInternal)
+                if link_equal[lk]:
                     continue
                 vn = v + accel[a] * dt
                 if d <= vn * dt + vn * vn / (2.0 * decel[a]) + vn * tau[a]:
