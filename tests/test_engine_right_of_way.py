@@ -222,37 +222,6 @@ def test_a_yielding_vehicle_behind_a_slow_one_needs_a_longer_gap(tmp_path):
         make_engine(sc, duration=10.0, junction_mode="priority", leave_speed="slow")
 
 
-def _sumo_idm_v(v, gap, lead_v, v0, a, b, tau, delta, s0, steps):
-    """SUMO's MSCFModel_IDM::_v, transcribed step by step (respectMinGap: ``gap`` is the
-    distance to the leader's rear, ``s0`` included in the desired gap)."""
-    for _ in range(steps):
-        s = s0 + max(0.0, v * tau + v * (v - lead_v) / (2.0 * (a * b) ** 0.5))
-        gap = max(gap, 1e-3)
-        acc = a * (1.0 - (v / v0) ** delta - (s * s) / (gap * gap))
-        v = max(0.0, v + acc / steps)
-        gap -= max(0.0, (v - lead_v) / steps)
-    return v
-
-
-def test_the_leave_speed_follows_sumos_idm_in_its_sub_steps():
-    # adaptLeaveSpeed calls the follow speed of SUMO's IDM, which integrates one step in
-    # 1 s / stepping (0.25 s) = 4 parts; behind a vehicle that has just started, 5 m ahead
-    # at 2 m/s, a leave speed of 10 m/s becomes a crawl of 1.29 m/s (by hand: 0, 0.49,
-    # 0.93, 1.29), where one Euler step of 1 s (the rule before) stopped it dead, and its
-    # window (the link at the mean of arrival and leave speed) was twice as long
-    from narl_highway.engine.kernels import IDM_STEPPING, _idm_speed
-
-    assert IDM_STEPPING == 0.25
-    assert _idm_speed(10.0, 5.0, 2.0, 13.89, 2.6, 4.5, 1.0, 4.0, 2.5, 1.0) == pytest.approx(1.2927, abs=1e-4)
-    rng = np.random.default_rng(7)
-    for v, gap, lead_v in zip(rng.uniform(0, 14, 200), rng.uniform(0.5, 80, 200), rng.uniform(0, 14, 200)):
-        ref = _sumo_idm_v(v, gap, lead_v, 13.89, 2.6, 4.5, 1.0, 4.0, 2.5, 4)
-        assert _idm_speed(v, gap, lead_v, 13.89, 2.6, 4.5, 1.0, 4.0, 2.5, 1.0) == pytest.approx(ref, rel=1e-12, abs=1e-12)
-    # a free road: the speed only grows towards v0; a leader at a standstill 1 m ahead: it stops
-    assert 10.0 < _idm_speed(10.0, 1e9, 0.0, 13.89, 2.6, 4.5, 1.0, 4.0, 2.5, 1.0) < 13.89
-    assert _idm_speed(10.0, 1.0, 0.0, 13.89, 2.6, 4.5, 1.0, 4.0, 2.5, 1.0) == 0.0
-
-
 def test_a_starting_priority_foe_counts_by_its_accelerating_arrival(tmp_path):
     # SUMO estimates a foe's arrival accelerating towards its desired speed, so a
     # priority vehicle that has just started 40 m from its line (below 1 m/s, or with an

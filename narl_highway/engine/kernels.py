@@ -35,9 +35,6 @@ def _find_connection(conn_key, key):
 #: a fully impatient vehicle (SUMO's ``arrivalTimeBraking`` for such a foe: "arbitrarily
 #: large", kept at 30 s so that a fractional impatience moves the arrival in proportion)
 IMPATIENCE_BRAKING_DELAY = 30.0
-#: s, the sub-step of SUMO's IDM (its vType ``stepping``, default 0.25 s; the SUMO backend
-#: leaves it at that): ``MSCFModel_IDM::_v`` integrates one step in dt / stepping parts
-IDM_STEPPING = 0.25
 
 
 @njit(cache=True)
@@ -612,32 +609,14 @@ def _time_to_cover(dist, v, accel):
 
 
 @njit(cache=True)
-def _idm_speed(v, gap, lead_v, vmax, a, b, tau, delta, s0, dt):
-    """SUMO's IDM speed after one step (``MSCFModel_IDM::_v``): sub-steps of IDM_STEPPING s,
-    the speed kept >= 0 and the gap (m, front to the leader's rear, s0 included) closing at
-    the speed difference; ``s0`` = 0 gives its stop speed over ``gap``."""
-    n_sub = max(1, int(dt / IDM_STEPPING + 0.5))
-    vv = v
-    s = gap
-    for _ in range(n_sub):
-        s = max(s, 1e-3)
-        s_star = s0 + max(0.0, vv * tau + vv * (vv - lead_v) / (2.0 * np.sqrt(a * b)))
-        acc = a * (1.0 - (vv / vmax) ** delta - (s_star / s) ** 2)
-        vv = max(vv + acc * dt / n_sub, 0.0)
-        s -= max(0.0, (vv - lead_v) * dt / n_sub)
-    return vv
-
-
-@njit(cache=True)
 def _leave_time(i, x, lk, end, whole, d_link, exit_to, lane, pos, speed, accel, decel, length, min_gap, tau, delta,
                 speed_factor, lane_speed, lane_link_offset, lane_rear, lane_rear_speed, mem_ptr, members, dt):
     """s until vehicle ``x`` has left the first ``end`` m of link ``lk`` (its rear past
     them), as SUMO's ``MSLink::getLeaveTime``: the time to reach the link, accelerating,
     then the link part plus the vehicle's length at the mean of its arrival and leave
     speeds, where the leave speed is lowered to the speed it could follow the vehicle
-    ahead with (``adaptLeaveSpeed``: SUMO's IDM follow speed, in its sub-steps, from that
-    leave speed behind the nearest vehicle ahead on the link or, when it decides for the
-    whole link, the rearmost one on its exit lane).
+    ahead with (``adaptLeaveSpeed``: IDM's next speed behind the nearest vehicle ahead on
+    the link or, when it decides for the whole link, the rearmost one on its exit lane).
     So a vehicle that would leave behind a slow one needs a longer gap."""
     v = speed[x]
     a = accel[x]
@@ -663,10 +642,13 @@ def _leave_time(i, x, lk, end, whole, d_link, exit_to, lane, pos, speed, accel, 
             gap = g
             lead_v = speed[o]
     if gap < np.inf:
-        # SUMO's IDM follow speed from that leave speed (adaptLeaveSpeed): in its sub-steps a
-        # vehicle right behind a starting one keeps a crawl (about 1-2 m/s) where one Euler
-        # step of dt would stop it
-        v_lv = min(v_lv, _idm_speed(v_lv, gap, lead_v, vmax, a, decel[x], tau[x], delta[x], min_gap[x], dt))
+        # SUMO's IDM follow speed from that leave speed (adaptLeaveSpeed): one step of dt, as
+        # the SUMO backend sets IDM's stepping to the step length (SUMO's default 0.25 s
+        # would integrate it in four sub-steps)
+        s = max(gap, 1e-3)
+        s_star = min_gap[x] + max(0.0, v_lv * tau[x] + v_lv * (v_lv - lead_v) / (2.0 * np.sqrt(a * decel[x])))
+        acc = a * (1.0 - (v_lv / vmax) ** delta[x] - (s_star / s) ** 2)
+        v_lv = min(v_lv, max(v_lv + max(acc, -decel[x] * 10.0) * dt, 0.0))
     return t_arr + (max(end + min(d_link[i], 0.0), 0.0) + length[x]) / max(0.5 * (v_arr + v_lv), 0.1)
 
 
