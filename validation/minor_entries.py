@@ -68,10 +68,6 @@ class MinorEntries:
 
     def _setup(self, eng) -> None:
         g = eng.graph
-        self._link_of = {}
-        for c in range(len(g.conn_link)):
-            if g.conn_link[c] >= 0:
-                self._link_of.setdefault((int(g.conn_from_lane[c]), int(g.conn_to_edge[c])), int(g.conn_link[c]))
         # per controlled yielding link: (foe link, crossing distance along the foe) it yields to
         self._yields_to = collections.defaultdict(list)
         for lk in range(g.n_links):
@@ -83,29 +79,36 @@ class MinorEntries:
         self._stood = np.zeros(len(eng.state))
         self._ready = True
 
-    def _next_edge(self, eng, x: int, ahead: int = 1) -> int:
-        k = eng.k[x] + ahead
-        return int(eng.routes.edges[eng.route_base[x] + k]) if k < eng.route_len[x] else -1
-
-    def _foe_arrivals(self, eng, veh: np.ndarray) -> dict[int, float]:
-        """Per link, the earliest arrival (s) of a vehicle faster than 1 m/s at its line."""
+    @staticmethod
+    def _links(eng, veh: np.ndarray, lanes: np.ndarray, ahead: int = 1) -> np.ndarray:
+        """The link each vehicle ``veh`` takes from ``lanes`` onto the ``ahead``-th edge of its
+        route from its current one; -1 where none (route end, or no junction link)."""
         g = eng.graph
-        arrival: dict[int, float] = collections.defaultdict(lambda: np.inf)
-        for x in veh[eng.speed[veh] > 1.0].tolist():
-            ln = int(eng.lane[x])
-            v = float(eng.speed[x])
-            lk = self._link_of.get((ln, self._next_edge(eng, x)))
-            if lk is None:
-                continue
-            d = g.lane_length[ln] - eng.pos[x]
-            if d < FOE_HORIZON_M:
-                arrival[lk] = min(arrival[lk], d / v)
-            nl = int(g.link_to_lane[lk])  # and the link after it, one junction on
-            lk2 = self._link_of.get((nl, self._next_edge(eng, x, 2)))
-            if lk2 is not None:
-                d2 = d + g.link_length[lk] + g.lane_length[nl]
-                if d2 < FOE_HORIZON_M:
-                    arrival[lk2] = min(arrival[lk2], d2 / v)
+        k = eng.k[veh] + ahead
+        has = k < eng.route_len[veh]
+        edges = np.where(has, eng.routes.edges[eng.route_base[veh] + np.where(has, k, 0)], -1)
+        row = g.connection(lanes, edges)
+        return np.where(row >= 0, g.conn_link[np.maximum(row, 0)], -1)
+
+    def _foe_arrivals(self, eng, veh: np.ndarray, link: np.ndarray) -> np.ndarray:
+        """Per link, the earliest arrival (s) of a vehicle faster than 1 m/s at its line
+        (``veh`` on normal lanes, ``link`` the one each takes next)."""
+        g = eng.graph
+        arrival = np.full(g.n_links, np.inf)
+        quick = eng.speed[veh] > 1.0
+        fast, lk = veh[quick], link[quick]
+        ln = eng.lane[fast]
+        v = eng.speed[fast]
+        on = lk >= 0
+        fast, ln, v, lk = fast[on], ln[on], v[on], lk[on]
+        d = g.lane_length[ln] - eng.pos[fast]
+        near = d < FOE_HORIZON_M
+        np.minimum.at(arrival, lk[near], d[near] / v[near])
+        nl = g.link_to_lane[lk]  # and the link after it, one junction on
+        lk2 = self._links(eng, fast, nl, ahead=2)
+        d2 = d + g.link_length[lk] + g.lane_length[nl]
+        near = (lk2 >= 0) & (d2 < FOE_HORIZON_M)
+        np.minimum.at(arrival, lk2[near], d2[near] / v[near])
         return arrival
 
     def __call__(self, eng) -> None:
@@ -120,8 +123,10 @@ class MinorEntries:
         lane = eng.lane[act]
         internal = g.lane_internal[lane]
         normal, ln = act[~internal], lane[~internal]
-        arrival = self._foe_arrivals(eng, normal)
-        nearest = lambda lk: min((arrival[f] for f, _ in self._yields_to[lk]), default=np.inf)  # noqa: E731
+        next_link = np.full(n, -1)  # per vehicle on a normal lane, the link it takes next
+        next_link[normal] = self._links(eng, normal, ln)
+        arrival = self._foe_arrivals(eng, normal, next_link[normal])
+        nearest = lambda lk: min((float(arrival[f]) for f, _ in self._yields_to[lk]), default=np.inf)  # noqa: E731
         # followers waiting on their leader's entry
         for f, rec in list(self._pending.items()):
             gone = eng.state[f] != ACTIVE or eng.lane[f] != rec["lane"]
@@ -144,7 +149,7 @@ class MinorEntries:
                        standing=standing, lane=l_, link=lk, f_arrival=np.nan)
             fol = int(on[np.argmax(eng.pos[on])]) if len(on) else -1
             if (fol < 0 or eng.is_rv[fol] or fol in self._pending or g.lane_length[l_] - eng.pos[fol] > LINE_REACH_M
-                    or self._link_of.get((l_, self._next_edge(eng, fol))) != lk):
+                    or next_link[fol] != lk):
                 self.entries.append(Entry(rec["inter"], rec["time"], eta, stood, moving, standing, False, np.nan, False))
             else:
                 self._pending[fol] = rec
@@ -162,8 +167,8 @@ class MinorEntries:
             inside_on[int(g.lane_link[lo])].append((g.lane_link_offset[lo] + eng.pos[o] - eng.length[o], eng.speed[o]))
         for x in normal[order][last].tolist():
             l_ = int(eng.lane[x])
-            lk = self._link_of.get((l_, self._next_edge(eng, x)))
-            if lk is None or lk not in self._yields_to or eng.is_rv[x] or g.lane_length[l_] - eng.pos[x] > LINE_REACH_M:
+            lk = int(next_link[x])
+            if lk not in self._yields_to or eng.is_rv[x] or g.lane_length[l_] - eng.pos[x] > LINE_REACH_M:
                 continue
             moving = standing = 0
             for f, cross in self._yields_to[lk]:
@@ -210,14 +215,12 @@ def measure(scenario: str, controller: str, backend: str, seed: int, scale: floa
 def _variant(text: str) -> dict:
     """``KEY=VALUE,KEY=VALUE`` -> engine options, parsed and checked as ``narl validate
     --light-option`` does."""
-    from .sweep import check_light_options, parse_light_options
+    from .sweep import parse_light_options
 
     try:
-        options = parse_light_options(text.split(","))
-        check_light_options(options)
+        return parse_light_options(text.split(","))
     except ValueError as e:
         raise argparse.ArgumentTypeError(f"--variant {text!r}: {e}") from None
-    return options
 
 
 def main(argv=None) -> None:
