@@ -245,7 +245,7 @@ def compared_rows(args: EvalArgs, rows: list[dict]) -> tuple[list[dict], list[tu
     checkpoints): an error naming the difference otherwise."""
     if not args.compare_with:
         return [], [], {}
-    from ..results_folder import ENGINE_REVISION, folder_settings
+    from ..results_folder import ENGINE_REVISION, folder_settings, same_backend_revision
 
     there = Path(args.compare_with)
     try:
@@ -253,8 +253,10 @@ def compared_rows(args: EvalArgs, rows: list[dict]) -> tuple[list[dict], list[tu
     except FileNotFoundError as exc:
         raise ValueError(f"--compare-with {exc}") from None
     mine = {"duration": args.duration, "measure_last": args.measure_last, "rv_rate": args.rv_rate,
-            "demand_scale": args.demand_scale, "engine_revision": ENGINE_REVISION}
+            "demand_scale": args.demand_scale}
     diff = [k for k, v in mine.items() if theirs.get(k) != v]
+    if not same_backend_revision(theirs.get("engine_revision"), args.backend):
+        diff.append(f"engine revision {theirs.get('engine_revision')}, this is {ENGINE_REVISION}")
     if diff:
         raise ValueError(f"--compare-with {there}: made with other settings ({', '.join(diff)}); "
                          "paired differences need the same duration, window, RV rate, demand and engine revision")

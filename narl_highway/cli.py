@@ -406,6 +406,23 @@ def bench(
         t.add_row(f"{dt:g}", f"{ups:,.0f}", f"{s_ups:,.0f}", f"{ups / s_ups:.1f}x" if s_ups == s_ups else "-",
                   f"{w:.2f}", f"{s_wall:.2f}")
     console.print(t)
+    # what SUMO's junction mechanism (the defaults since revision 11) costs: the same
+    # departures with revision 10's rules, interleaved, the faster of two runs each
+    from .engine.config import REVISION_10_JUNCTION_RULES
+
+    rt = Table(title=f"right-of-way rules, Colorado Springs, {duration:g} s, step 1 s, HV only (the faster of 2 runs)")
+    for col in ("junctions", "default veh-upd/s", "revision 10 rules veh-upd/s", "default / rev 10"):
+        rt.add_column(col, justify="right")
+    for mode, label in (("signal", "signalized"), ("priority", "unsignalized")):
+        best = {"default": 0.0, "rev10": 0.0}
+        for _ in range(2):
+            for key, rules in (("default", {}), ("rev10", REVISION_10_JUNCTION_RULES)):
+                eng = make_engine(sc, dep, junction_mode=mode, **rules)
+                t0 = time.perf_counter()
+                eng.run()
+                best[key] = max(best[key], eng.metrics.vehicle_updates / (time.perf_counter() - t0))
+        rt.add_row(label, f"{best['default']:,.0f}", f"{best['rev10']:,.0f}", f"{best['default'] / best['rev10']:.2f}")
+    console.print(rt)
     gt = Table(title="scaling over grids (engine, signalized, 600 s, step 1 s)")
     for col in ("grid", "controlled", "veh-updates", "veh-upd/s", "us/veh-update", "wall s"):
         gt.add_column(col, justify="right")
@@ -607,7 +624,7 @@ def validate(
     address: Optional[str] = typer.Option(None, help="Ray cluster address for --executor ray (default: a local Ray)"),
     retries: int = typer.Option(0, help="make a failed run again up to N more times in this call (each failure is recorded)"),
     light_option: list[str] = typer.Option([], help="KEY=VALUE: an engine option for the light runs only, e.g. "
-                                           "foe_visibility=4.5 (a right-of-way rule judged against SUMO; recorded in "
+                                           "inside_foes=follow (a right-of-way rule judged against SUMO; recorded in "
                                            "the folder's settings); repeatable"),
     sumo_rows_from: Optional[Path] = typer.Option(None, help="a results folder of the same runs whose SUMO rows are "
                                                   "copied in instead of running SUMO again (they do not depend on "

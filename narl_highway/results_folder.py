@@ -30,7 +30,23 @@ from .fileio import atomic_write_text
 #: 8: vehicles leaving a junction follow their merge leaders (no more overlaps on merges).
 #: 9: conflicts are timed (a foe counts only if still at the crossing when the vehicle could reach it).
 #: 10: SUMO backend: a Go releases an RV's hold that its Stop carried over a small junction (the light engine is unchanged).
-ENGINE_REVISION = 10
+#: 11: SUMO's junction mechanism is the default (foe visibility, lane changes past a waiting
+#: vehicle, the follow leave speed, impatience, foes held until they leave their link's
+#: first internal lane, standing requests; REVISION_10_JUNCTION_RULES restores the old), and a
+#: vehicle queued behind one halted at its wait point is no merge leader.
+ENGINE_REVISION = 11
+#: the last revision that changed what the SUMO backend measures: SUMO rows made on it or
+#: later are this backend's (revision 11 changed the light engine only)
+SUMO_BACKEND_REVISION = 10
+
+
+def same_backend_revision(revision, backend: str) -> bool:
+    """Were rows of ``backend`` made on ``revision`` measured as this revision measures
+    them? The light engine's rows only on this revision, SUMO's since the SUMO backend last
+    changed."""
+    if revision == ENGINE_REVISION:
+        return True
+    return backend == "sumo" and isinstance(revision, int) and SUMO_BACKEND_REVISION <= revision <= ENGINE_REVISION
 
 
 def checkpoint_digests(checkpoints: Mapping[str, str]) -> dict[str, str]:

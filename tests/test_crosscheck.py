@@ -328,7 +328,7 @@ def test_light_options_change_only_the_light_rows_and_sumo_rows_are_reused(tmp_p
         calls.append((kw["backend"], kw.get("light_options")))
         return cc.run_point(**kw)
 
-    rule = {"foe_visibility": 4.5}
+    rule = {"foe_visibility": 9.0}
     args = cc.resolve_args(out_dir=str(tmp_path / "fv"), light_options=rule, sumo_rows_from=str(base), **small)
     r = cc.run_validation(args, progress=False, runner=counting)
     assert r["complete"] and calls == [("light", rule)]
@@ -337,7 +337,7 @@ def test_light_options_change_only_the_light_rows_and_sumo_rows_are_reused(tmp_p
     assert new["sumo"]["mean_waiting"] == old["sumo"]["mean_waiting"]
     assert new["sumo"]["passages"] == old["sumo"]["passages"]
     assert new["light"]["mean_waiting"] != old["light"]["mean_waiting"]  # the rule moved the light run
-    assert "`foe_visibility=4.5`" in (tmp_path / "fv" / "report.md").read_text()
+    assert "`foe_visibility=9.0`" in (tmp_path / "fv" / "report.md").read_text()
     assert "Light engine options" not in (base / "report.md").read_text()
     with pytest.raises(ValueError, match="light_options"):
         cc.run_validation(cc.resolve_args(out_dir=str(tmp_path / "fv"), **small), progress=False)
@@ -348,7 +348,19 @@ def test_light_options_change_only_the_light_rows_and_sumo_rows_are_reused(tmp_p
     del settings["light_options"]
     (base / "settings.json").write_text(json.dumps(settings))
     assert cc.run_validation(cc.resolve_args(out_dir=str(base), **small), progress=False)["executed"] == 0
-    # SUMO rows of another engine revision are not this backend's
+    # SUMO rows made since the SUMO backend last changed are this backend's, even on an
+    # older engine revision (one that changed the light engine only); older ones are not
+    from narl_highway.results_folder import ENGINE_REVISION, SUMO_BACKEND_REVISION, same_backend_revision
+
+    assert same_backend_revision(SUMO_BACKEND_REVISION, "sumo") and same_backend_revision(ENGINE_REVISION, "light")
+    assert not same_backend_revision(SUMO_BACKEND_REVISION - 1, "sumo")
+    assert ENGINE_REVISION == SUMO_BACKEND_REVISION or not same_backend_revision(SUMO_BACKEND_REVISION, "light")
+    settings["engine_revision"] = SUMO_BACKEND_REVISION
+    (base / "settings.json").write_text(json.dumps(settings))
+    r = cc.run_validation(cc.resolve_args(out_dir=str(tmp_path / "older"), sumo_rows_from=str(base), **small),
+                          progress=False)
+    assert r["complete"] and {row["backend"]: row for row in cc.read_rows(tmp_path / "older" / "results.csv")}[
+        "sumo"]["mean_waiting"] == old["sumo"]["mean_waiting"]
     settings["engine_revision"] = -1
     (base / "settings.json").write_text(json.dumps(settings))
     with pytest.raises(ValueError, match="engine revision"):

@@ -9,9 +9,14 @@ import numpy as np
 import pytest
 
 from narl_highway.demand import Departures
+from narl_highway.engine.config import REVISION_10_JUNCTION_RULES
 from narl_highway.network.lanegraph import SIG_RED
 from narl_highway.scenario import load_scenario
 from narl_highway.simulation import make_engine
+
+#: the rules before SUMO's junction mechanism became the default (engine revision 11): the
+#: tests of one rule switch it on alone against these, so that each pins its own effect
+ONE_RULE_AT_A_TIME = REVISION_10_JUNCTION_RULES
 
 
 def test_no_vehicle_runs_a_red_it_could_have_stopped_for():
@@ -68,7 +73,8 @@ def _yielding_goes_between(cross, rule: str, headway: float) -> bool:
     minor, major = 0, 2  # A1B1 -> B1C1 yields to B0B1 -> B1B2 at B1
     dep = Departures(time=np.array([0.0, 0.0, headway]), route=np.array([minor, major, major], np.int32),
                      is_rv=np.zeros(3, bool), routes=routes, route_ids=cross.demand.route_ids, duration=90.0)
-    eng = make_engine(cross, departures=dep, duration=90.0, junction_mode="priority", yield_clearance=rule)
+    eng = make_engine(cross, departures=dep, duration=90.0, junction_mode="priority",
+                      **{**ONE_RULE_AT_A_TIME, "yield_clearance": rule})
     entered = {}
     while not eng.done:
         eng.step()
@@ -196,7 +202,7 @@ def _entries(sc, times, routes, **config):
 
     dep = Departures(time=np.array(times, float), route=np.array(routes, np.int32), is_rv=np.zeros(len(times), bool),
                      routes=sc.demand.routes, route_ids=sc.demand.route_ids, duration=120.0)
-    eng = make_engine(sc, departures=dep, duration=120.0, junction_mode="priority", **config)
+    eng = make_engine(sc, departures=dep, duration=120.0, junction_mode="priority", **{**ONE_RULE_AT_A_TIME, **config})
     entered = junction_entry_times(eng)
     s = eng.metrics.summary()
     assert s["collisions"] == 0 and s["arrived"] == len(times)
@@ -270,7 +276,8 @@ def _enters_while_foe_inside(tmp_path, rule: str):
     sc = _prio_cross(tmp_path, 200.0)
     dep = Departures(time=np.array([0.0, 2.0]), route=np.array([0, 2], np.int32), is_rv=np.zeros(2, bool),
                      routes=sc.demand.routes, route_ids=sc.demand.route_ids, duration=120.0)
-    eng = make_engine(sc, departures=dep, duration=120.0, junction_mode="priority", inside_foes=rule)
+    eng = make_engine(sc, departures=dep, duration=120.0, junction_mode="priority",
+                      **{**ONE_RULE_AT_A_TIME, "inside_foes": rule})
     g = eng.graph
     entered, slowest, foe_inside = np.full(2, np.nan), np.inf, False
     inside = lambda v: eng.lane[v] >= 0 and bool(g.lane_internal[eng.lane[v]])  # noqa: E731
@@ -335,7 +342,7 @@ def _entry_speed(sc, route: int, **config) -> float:
     """The speed at which a vehicle alone on the network enters the junction."""
     dep = Departures(time=np.array([0.0]), route=np.array([route], np.int32), is_rv=np.zeros(1, bool),
                      routes=sc.demand.routes, route_ids=sc.demand.route_ids, duration=60.0)
-    eng = make_engine(sc, departures=dep, duration=60.0, junction_mode="priority", **config)
+    eng = make_engine(sc, departures=dep, duration=60.0, junction_mode="priority", **{**ONE_RULE_AT_A_TIME, **config})
     while not eng.done:
         eng.step()
         if eng.lane[0] >= 0 and eng.graph.lane_internal[eng.lane[0]]:
@@ -371,7 +378,8 @@ def _queued_behind_a_yielding_vehicle(tmp_path, **config):
     a, b = (int(np.flatnonzero(order == i)[0]) for i in (25, 26))
     dep = Departures(time=times[order], route=route, is_rv=np.zeros(27, bool), routes=sc.demand.routes,
                      route_ids=sc.demand.route_ids, duration=120.0)
-    eng = make_engine(sc, departures=dep, duration=120.0, junction_mode="priority", check_invariants=True, **config)
+    eng = make_engine(sc, departures=dep, duration=120.0, junction_mode="priority", check_invariants=True,
+                      **{**ONE_RULE_AT_A_TIME, **config})
     g = eng.graph
     trace, placed = [], False
     while not eng.done:
@@ -389,7 +397,7 @@ def _queued_behind_a_yielding_vehicle(tmp_path, **config):
 def test_a_vehicle_queued_behind_one_waiting_at_a_yielding_line_passes_it_on_the_free_lane(tmp_path):
     # SUMO's speed-gain lane change (LC2013): a vehicle queued behind one that waits at a
     # yielding line moves to the free neighbouring lane that goes its way and reaches the
-    # line beside it. lane_change='none' (default) keeps it on its lane behind the first
+    # line beside it. lane_change='none' keeps it on its lane behind the first
     kept, e_kept = _queued_behind_a_yielding_vehicle(tmp_path)
     passed, e_pass = _queued_behind_a_yielding_vehicle(tmp_path, lane_change="pass_standing")
     first_waits = [(l0, l1, d1) for l0, v0, l1, d1 in kept if v0 < 0.1]
@@ -409,7 +417,7 @@ def _minor_entry_beside_a_held_rv(tmp_path, **config):
                      routes=sc.demand.routes, route_ids=sc.demand.route_ids, duration=60.0)
     # a zone long enough for the Stop to come while the RV can still halt comfortably
     eng = make_engine(sc, departures=dep, duration=60.0, junction_mode="rv", control_zone_length=120.0,
-                      check_invariants=True, **config)
+                      check_invariants=True, **{**ONE_RULE_AT_A_TIME, **config})
     g = eng.graph
     while not eng.done:
         asked = eng.decision_requests()["vehicle"]
@@ -485,6 +493,26 @@ def test_a_standing_priority_foe_requests_its_link_with_standing_foes_request():
     assert not _minor_blocked_by_a_standing_foe(request=True, equal=True)
     with pytest.raises(ValueError, match="standing_foes"):
         make_engine("grid-2x2", duration=10.0, junction_mode="priority", standing_foes="always")
+
+
+def test_no_vehicle_stands_inside_a_junction_for_minutes_on_a_real_network():
+    # cologne1 (RESCO), always-Go at its full demand: a left turn
+    # halted at its wait point waited for a priority vehicle halted inside, which had taken
+    # an RV queued behind the left turn as its merge leader at their common exit lane; the
+    # three stood for good and the network locked. A vehicle queued behind one halted at
+    # its wait point is no merge leader (it cannot reach the exit first)
+    from narl_highway.controllers import run_episode
+
+    longest = []
+
+    def watch(eng):
+        act = eng.active
+        inside = act[eng.graph.lane_internal[eng.lane[act]]]
+        longest.append(float(eng.stand_time[inside].max()) if len(inside) else 0.0)
+
+    ep = run_episode("cologne1", "always_go", seed=0, duration=1000.0, measure_start=300.0, progress=watch)
+    assert max(longest) < 120.0
+    assert ep.metrics["passages"] > 380  # SUMO: 420 on these departures
 
 
 def test_an_impatient_vehicle_still_counts_foes_with_foe_arrival_accelerating():

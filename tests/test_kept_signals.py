@@ -204,6 +204,16 @@ def test_evaluate_pairs_the_kept_scenario_with_the_sources_folder_seed_by_seed(k
     with pytest.raises(ValueError, match="no settings.json there"):
         evaluate(EvalArgs(scenario=str(kept), methods=("fcfs",), out_dir=str(tmp_path / "k3"),
                           compare_with=str(tmp_path), **common), progress=False)
+    # light rows of another engine revision are not this engine's (SUMO rows since the SUMO
+    # backend last changed would be: results_folder.same_backend_revision)
+    import json
+
+    settings = json.loads((tmp_path / "src" / "settings.json").read_text())
+    settings["engine_revision"] -= 1
+    (tmp_path / "src" / "settings.json").write_text(json.dumps(settings))
+    with pytest.raises(ValueError, match=r"other settings \(engine revision"):
+        evaluate(EvalArgs(scenario=str(kept), methods=("fcfs",), out_dir=str(tmp_path / "k4"),
+                          compare_with=str(tmp_path / "src"), **common), progress=False)
 
 
 def test_the_automatic_rule_keeps_a_saturated_junction_and_records_its_trace(tmp_path, monkeypatch):

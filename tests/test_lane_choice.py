@@ -125,3 +125,34 @@ def test_the_lookahead_is_validated():
         make_engine("colorado_springs", duration=10.0, strategic_lookahead=0.0)
     with pytest.raises(ValueError, match="strategic_lookahead"):
         make_engine("colorado_springs", duration=10.0, strategic_lookahead=float("inf"))
+
+
+def _passes(incoming_speed: float | None, incoming_dist: float = 2.0) -> bool:
+    """lanechange.pass_standing alone on one 2-lane edge (its last): vehicle 0 stands 8 m
+    into lane 0 behind a standing vehicle (1) at 30 m; lane 1 is empty, and vehicle 2, at
+    ``incoming_speed`` (None: absent), is about to enter lane 1 from the junction before it,
+    ``incoming_dist`` m short of its start. Does vehicle 0 move to lane 1?"""
+    from narl_highway.engine.lanechange import pass_standing
+
+    f, i = (lambda *x: np.array(x, np.float64)), (lambda *x: np.array(x, np.int64))
+    lane = np.array([0, 0, 2], np.int32)
+    has = incoming_speed is not None
+    inc_ptr = i(0, 0, 1 if has else 0, 1 if has else 0)
+    v, new = pass_standing(i(0, 1), lane, f(8.0, 30.0, 0.0), f(0.0, 0.0, incoming_speed or 0.0), f(5.0, 5.0, 5.0),
+                           f(2.5, 2.5, 2.5), f(4.5, 4.5, 4.5), i(0, 0, 0), np.ones(3, np.int32), np.zeros(3, np.int32),
+                           np.array([False, False, True]), np.array([0, 0, 1], np.int32), f(100.0, 100.0, 5.0),
+                           np.ones(3, bool), np.array([0, 1, 0], np.int32), np.array([0, 2, 3], np.int32),
+                           np.array([0, 1, 2], np.int32), i(0), f(0.0), inc_ptr, i(2) if has else i(),
+                           f(incoming_dist) if has else f(), 0.1, 1.0)
+    return v.tolist() == [0] and new.tolist() == [1]
+
+
+def test_a_vehicle_passes_a_standing_leader_only_if_vehicles_entering_the_lane_can_brake_for_it():
+    # a vehicle about to leave the junction onto the free lane is a follower there too
+    # (SUMO looks for followers on the lanes before): a change in front of one at 12 m/s
+    # 2 m short of the lane made it brake at 11.5 m/s² in one step, past its emergency
+    # deceleration (the physics invariants caught it on Colorado)
+    assert _passes(None)
+    assert not _passes(12.0)
+    assert _passes(1.0)  # slow enough to brake for it comfortably
+    assert _passes(12.0, incoming_dist=60.0)  # far enough

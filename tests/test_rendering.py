@@ -142,6 +142,7 @@ def test_no_vehicle_jumps_between_frames_through_turns_and_lane_entries(colorado
     changed = sum(int((np.intersect1d(b.ids, a.ids).size and
                        (b.lane[np.isin(b.ids, a.ids)] != a.lane[np.isin(a.ids, b.ids)]).sum())) for b, a, _ in steps)
     assert changed > 500
+    assert eng.lane_changes > 0  # lane changes along an edge (6 here), drawn as sideways moves
     geo = LaneGeometry(eng.graph)
     drawn_per_m = geo.shape_len / np.maximum(eng.graph.lane_length, 1e-9)  # shapes are up to 1.8x the nominal length
     last, last_speed, last_scale = None, {}, {}

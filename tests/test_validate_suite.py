@@ -207,7 +207,7 @@ def test_suite_light_options_take_the_sumo_rows_of_another_folder(tmp_path):
         made.append((kw["scenario"], kw["backend"], kw.get("light_options")))
         return run_point(**kw)
 
-    rule = {"foe_visibility": 4.5}
+    rule = {"inside_foes": "follow"}
     args = vs.resolve_suite_args(True, out_dir=str(tmp_path / "fv"), light_options=rule,
                                  sumo_rows_from=str(tmp_path / "base"), **small)
     r = vs.run_suite(args, progress=False, runner=light_only)
@@ -215,4 +215,4 @@ def test_suite_light_options_take_the_sumo_rows_of_another_folder(tmp_path):
     old = {(x["scenario"], x["backend"]): x for x in read_rows(tmp_path / "base" / "results.csv")}
     new = {(x["scenario"], x["backend"]): x for x in read_rows(tmp_path / "fv" / "results.csv")}
     assert all(new[k]["mean_waiting"] == old[k]["mean_waiting"] for k in old if k[1] == "sumo")
-    assert "`foe_visibility=4.5`" in (tmp_path / "fv" / "report.md").read_text()
+    assert "`inside_foes=follow`" in (tmp_path / "fv" / "report.md").read_text()

@@ -22,7 +22,8 @@ import numpy as np
 from narl_highway.controllers import junction_mode
 from narl_highway.engine.config import EngineConfig
 from narl_highway.fileio import atomic_write_csv
-from narl_highway.results_folder import ENGINE_REVISION, folder_settings, read_results_csv
+from narl_highway.results_folder import (ENGINE_REVISION, SUMO_BACKEND_REVISION, folder_settings, read_results_csv,
+                                         same_backend_revision)
 
 __all__ = ["ValidateArgs", "QUICK", "FULL", "RULE_CONTROLLERS", "HV_ONLY", "BACKENDS", "KEY_COLUMNS",
            "METRIC_COLUMNS", "COLUMNS", "resolve_args", "check_light_options", "parse_light_options",
@@ -194,9 +195,9 @@ def adopt_sumo_rows(networks: Sequence[ValidateArgs], rows: list[dict], source: 
     SUMO backend)."""
     source = Path(source)
     rev = folder_settings(source).get("engine_revision")
-    if rev != ENGINE_REVISION:
-        raise ValueError(f"{source} was made on engine revision {rev}, this is {ENGINE_REVISION}: its SUMO rows "
-                         "are not this backend's")
+    if not same_backend_revision(rev, "sumo"):
+        raise ValueError(f"{source} was made on engine revision {rev}, this is {ENGINE_REVISION} (its SUMO backend "
+                         f"since revision {SUMO_BACKEND_REVISION}): its SUMO rows are not this backend's")
     wanted = {a.key(*p) for a in networks for p in a.points() if p[3] == "sumo"}
     index = {row_key(r): i for i, r in enumerate(rows)}
     n = 0

@@ -28,7 +28,7 @@ from ..network.routes import CompiledRoutes
 from ..semantics import GO, STOP
 from .config import EngineConfig
 from .idm import csr_expand, idm_acceleration
-from .lanechange import pass_standing
+from .lanechange import incoming_vehicles, pass_standing
 from .kernels import (Approaches, JunctionDecisions, JunctionRules, JunctionTables, VehicleState, entry_conflicts,
                       insert_vehicles, junction_blocked, lane_rear_space, link_leaders, link_members, lookahead,
                       merge_leaders, reach_table, tl_phases, transitions)
@@ -231,22 +231,28 @@ class Engine:
         this whole step with its own and publishes the entries in ``last_entries``."""
         self._insert()
         act = self.active
-        if len(act) and self.config.lane_change == "pass_standing":
-            self._pass_standing(act)
-        if len(act):
-            self._advance(act)
+        if len(act) == 0:
+            return
+        order = np.lexsort((self.pos[act], self.lane[act]))  # by (lane, position)
+        if self.config.lane_change == "pass_standing" and self._pass_standing(act[order]):
+            order = np.lexsort((self.pos[act], self.lane[act]))  # lanes changed: sort again
+        self._advance(act, order)
 
-    def _pass_standing(self, act: np.ndarray) -> None:
-        """lane_change='pass_standing' (an option): vehicles behind a standing leader move to
-        a free neighbouring lane (engine/lanechange.py)."""
+    def _pass_standing(self, s_act: np.ndarray) -> int:
+        """lane_change='pass_standing' (the default): vehicles behind a standing leader move
+        to a free neighbouring lane (engine/lanechange.py). ``s_act``: the active vehicles by
+        (lane, position). Returns how many changed lane."""
         g = self.graph
-        s_act = act[np.lexsort((self.pos[act], self.lane[act]))]
+        incoming = incoming_vehicles(s_act, self.lane, self.pos, self.exit_target, self.route_base, self.route_len,
+                                     self.k, self.routes.edges, g.lane_internal, g.lane_length, g.lane_link,
+                                     g.lane_link_offset, g.link_length, g.conn_key, g.conn_to_lane, g.n_edges)
         v, new = pass_standing(s_act, self.lane, self.pos, self.speed, self.length, self.min_gap, self.decel,
                                self.route_base, self.route_len, self.k, g.lane_internal, g.lane_edge, g.lane_length,
                                g.lane_passenger, self._lane_slot, g.edge_lane_ptr, g.edge_lanes, *self._reach,
-                               float(self.config.waiting_speed), float(self.dt))
+                               *incoming, float(self.config.waiting_speed), float(self.dt))
         self.lane[v] = new
         self.lane_changes += len(v)
+        return len(v)
 
     def _apply_commands(self, vehicles, actions) -> None:
         vehicles = np.asarray(vehicles, dtype=np.int64).reshape(-1)
@@ -316,13 +322,13 @@ class Engine:
         return line - self._coord(v)
 
     # ================================================================================
-    def _advance(self, act: np.ndarray) -> None:
+    def _advance(self, act: np.ndarray, order: np.ndarray) -> None:
+        """``order``: ``act`` sorted by (lane, position)."""
         g, c, dt = self.graph, self.config, self.dt
         lane, pos, v = self.lane[act], self.pos[act], self.speed[act]
         # --- leaders on the same lane --------------------------------------------------
-        order = np.lexsort((pos, lane))
         s_act, s_lane, s_pos = act[order], lane[order], pos[order]
-        same = np.r_[s_lane[1:] == s_lane[:-1], False]
+        same = np.append(s_lane[1:] == s_lane[:-1], False)
         gap = np.full(len(act), _INF)
         lead_v = np.zeros(len(act))
         idx_next = np.minimum(np.arange(len(act)) + 1, len(act) - 1)
@@ -332,7 +338,7 @@ class Engine:
         front = np.zeros(len(act), bool)
         front[order] = ~same  # no leader on its own lane
         # per-lane rearmost vehicle (for look-ahead into the lane)
-        is_rear = np.r_[True, s_lane[1:] != s_lane[:-1]]
+        is_rear = np.concatenate(([True], s_lane[1:] != s_lane[:-1]))
         lane_rear = np.full(g.n_lanes, _INF)
         lane_rear_speed = np.zeros(g.n_lanes)
         lane_rear[s_lane[is_rear]] = s_pos[is_rear] - self.length[s_act[is_rear]]
@@ -377,20 +383,20 @@ class Engine:
         # the links ahead (so that it brakes in time to halt there)
         inside = np.flatnonzero(self._lane_is_wait[lane[fi]])
         ahead = np.flatnonzero(np.isfinite(self._link_wait[link]))
-        w_row = np.r_[inside, rows[ahead]]
-        w_link = np.r_[g.lane_link[lane[fi[inside]]], link[ahead]]
-        w_d_link = np.r_[-pos[fi[inside]], d_line[ahead]]  # distance to the link's start
+        w_row = np.concatenate((inside, rows[ahead]))
+        w_link = np.concatenate((g.lane_link[lane[fi[inside]]], link[ahead]))
+        w_d_link = np.concatenate((-pos[fi[inside]], d_line[ahead]))  # distance to the link's start
         n_line = len(rows)
-        e_row = np.r_[rows, w_row]
+        e_row = np.concatenate((rows, w_row))
         if len(e_row):
-            e_link = np.r_[link, w_link].astype(np.int64)
+            e_link = np.concatenate((link, w_link)).astype(np.int64)
             wait_at = self._link_wait[e_link]
-            at_wait = np.r_[np.zeros(n_line, bool), np.ones(len(w_row), bool)]
-            d_link = np.r_[d_line, w_d_link]
+            at_wait = np.concatenate((np.zeros(n_line, bool), np.ones(len(w_row), bool)))
+            d_link = np.concatenate((d_line, w_d_link))
             d_stop = np.where(at_wait, d_link + wait_at, d_link)
             cross_lo = np.where(at_wait, wait_at, 0.0)
             cross_hi = np.where(at_wait, _INF, wait_at)
-            exit_all = np.r_[exit_to, g.link_to_lane[w_link]].astype(np.int64)
+            exit_all = np.concatenate((exit_to, g.link_to_lane[w_link])).astype(np.int64)
             blocked, forced = self._junction_blocked(act, fv[e_row], e_link, d_stop, d_link, cross_lo, cross_hi,
                                                      at_wait, exit_all, fv, self._foe_approaches(fv, app_link, app_dist),
                                                      app_dist, lane_rear, lane_rear_speed)
@@ -426,14 +432,20 @@ class Engine:
         a_merge = np.full(len(act), _INF)  # the hardest IDM response to a merge leader
         hard_gap = gap.copy()  # what a vehicle may not move past in this step
         x_row, x_col = np.nonzero(exits >= 0)
-        q_row = np.r_[ii, fi[x_row]]
+        q_row = np.concatenate((ii, fi[x_row]))
         if len(q_row):
             q_veh = act[q_row]
-            q_target = np.r_[i_target, exits[x_row, x_col]]
-            q_vpos = np.r_[i_vpos, -exit_dists[x_row, x_col]]
+            q_target = np.concatenate((i_target, exits[x_row, x_col]))
+            q_vpos = np.concatenate((i_vpos, -exit_dists[x_row, x_col]))
             i_wait = self._link_wait[i_link]
             halted_inside = np.isfinite(i_wait) & (i_front <= i_wait + 0.1) & (v[ii] < c.waiting_speed) & ~self.entered_go[iv]
-            excluded = (stop_dist[q_row] < -q_vpos) | np.r_[halted_inside, np.zeros(len(x_row), bool)]
+            # nor does any vehicle queued behind one halted there on the same link (it cannot
+            # reach the exit first: taken as a merge leader, it held a priority vehicle that
+            # the halted one waits for, a ring seen on a real network)
+            held_front = np.full(g.n_links, -_INF)
+            np.maximum.at(held_front, i_link[halted_inside], i_front[halted_inside])
+            halted_inside |= i_front < held_front[i_link]
+            excluded = (stop_dist[q_row] < -q_vpos) | np.concatenate((halted_inside, np.zeros(len(x_row), bool)))
             m_gap, m_lead, m_hard = merge_leaders(np.lexsort((q_veh, q_vpos, q_target)), q_target, q_vpos, excluded,
                                                   q_veh, self.length, self.speed, lane_rear, lane_rear_speed,
                                                   c.stop_line_margin)
@@ -455,10 +467,10 @@ class Engine:
             r0 = np.flatnonzero((slot_j == 0) & ~blocked[:n_line]) if len(e_row) else np.zeros(0, np.int64)
             v0r = v[fi[rows[r0]]]
             r0 = r0[d_line[r0] < v0r * dt + v0r * v0r / (2.0 * self.decel[fv[rows[r0]]]) + 2.0]
-            s_row = np.r_[ii, fi[rows[r0]]]
+            s_row = np.concatenate((ii, fi[rows[r0]]))
             s_veh = act[s_row]
-            s_link = np.r_[i_link, link[r0]].astype(np.int64)
-            s_front = np.r_[i_front, -d_line[r0]]
+            s_link = np.concatenate((i_link, link[r0])).astype(np.int64)
+            s_front = np.concatenate((i_front, -d_line[r0]))
             if self._rv_mode:
                 # an RV on Go disregards right of way inside its junction too (the SUMO
                 # backend's speed mode 39): it brakes for no junction leader there

@@ -9,7 +9,10 @@ any fraction ``f`` in [0, 1) of the step between them (:meth:`Interpolator.step`
 - The engine moves a vehicle at one speed over a step (``pos1 = pos0 + v1 * dt``, the
   rest carried into the next lanes), so its front advances *linearly in distance along
   its path*: interpolating that distance is the engine's own kinematics, not an estimate.
-- There is no lateral lane change, so a vehicle that changed lane in the step went along
+- A vehicle that moved to a neighbouring lane of its edge (the engine's lane change, at
+  the same position) is drawn on its new lane, shifted back to where it was on the old
+  one, the shift fading as for an entry onto another lane (below).
+- Any other vehicle that changed lane in the step went along
   one junction link: its lane, the link's internal lanes, a lane of the next edge. That
   chain is found by a short search over lane successors (cached) and the front is
   interpolated along it, so a turning vehicle follows the curve of the junction instead
@@ -248,8 +251,12 @@ class Interpolator:
         new = np.flatnonzero(~np.isin(after.ids, before.ids, assume_unique=True))
         lane0, lane1 = before.lane[ib], after.lane[ia]
         p0, p1 = before.pos[ib], after.pos[ia]
-        # most vehicles stay on their lane: a track of the lanes behind it and its lane, vectorized
-        stay = lane0 == lane1
+        # most vehicles stay on their lane (or moved to a neighbouring lane of their edge, drawn
+        # on the new lane with a sideways shift): a track of the lanes behind it and its lane
+        g = self.graph
+        side = ((lane0 != lane1) & (g.lane_edge[lane0] == g.lane_edge[lane1]) & ~g.lane_internal[lane0]
+                & ~g.lane_internal[lane1])
+        stay = (lane0 == lane1) | side
         moved = np.flatnonzero(~stay)
         ids = np.concatenate([common[stay], after.ids[new], before.ids[gone], common[moved]]).astype(np.int64)
         lane = np.concatenate([lane1[stay], after.lane[new], before.lane[gone]])
@@ -311,6 +318,19 @@ class Interpolator:
                                    0.0)
         ev_blend = np.maximum(BLEND_MIN, BLEND_PER_M * np.hypot(ev_shift[..., 0], ev_shift[..., 1]))
         carry, carry_left = self._carry[ids].copy(), self._carry_left[ids].copy()
+        # rows of the lane changers among the simple rows whose centre is on the edge already
+        # (one still behind its start is drawn on the junction lane that led to the old lane,
+        # and shifted at the boundary like any entry onto another lane)
+        k_all = np.flatnonzero(stay)
+        c0_all = p0[k_all] - 0.5 * before.length[ib[k_all]]
+        sv = np.flatnonzero(side[stay] & (c0_all > 0.0))
+        if len(sv):
+            k, c0_side = k_all[sv], c0_all[sv]
+            xy_old, _ = self.geo.point(lane0[k], np.minimum(c0_side, L[lane0[k]]))
+            xy_new, _ = self.geo.point(lane1[k], np.minimum(c0_side, L[lane1[k]]))
+            carry[sv] += xy_old - xy_new
+            carry_left[sv] = np.maximum(carry_left[sv], np.maximum(
+                BLEND_MIN, BLEND_PER_M * np.hypot(*(xy_old - xy_new).T)))
         carry[n_simple - len(gone) - len(new):n_simple - len(gone)] = 0.0  # inserted now
         carry_left[n_simple - len(gone) - len(new):n_simple - len(gone)] = 0.0
         ia_s, ia_m = ia[stay], ia[moved]
