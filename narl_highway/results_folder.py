@@ -32,8 +32,9 @@ from .fileio import atomic_write_text
 #: 10: SUMO backend: a Go releases an RV's hold that its Stop carried over a small junction (the light engine is unchanged).
 #: 11: SUMO's junction mechanism is the default (foe visibility, lane changes past a waiting
 #: vehicle, the follow leave speed, impatience, foes held until they leave their link's
-#: first internal lane, standing requests; REVISION_10_JUNCTION_RULES restores the old), and a
-#: vehicle queued behind one halted at its wait point is no merge leader.
+#: first internal lane, standing requests; REVISION_10_JUNCTION_RULES restores the old); a
+#: vehicle queued behind one halted at its wait point is no merge leader; a lane change
+#: judges the vehicles about to enter the lane from upstream as followers too.
 ENGINE_REVISION = 11
 #: the last revision that changed what the SUMO backend measures: SUMO rows made on it or
 #: later are this backend's (revision 11 changed the light engine only)

@@ -191,8 +191,8 @@ def parse_light_options(items: Sequence[str]) -> dict[str, Any]:
 def adopt_sumo_rows(networks: Sequence[ValidateArgs], rows: list[dict], source: str | Path) -> int:
     """Copy the ok SUMO rows of ``source``'s results for the requested points of
     ``networks`` (one :class:`ValidateArgs` per network) into ``rows`` where ``rows`` has
-    none ok; returns how many. ``source`` must have been made on this engine revision (its
-    SUMO backend)."""
+    none ok; returns how many. ``source`` must have been made with this SUMO backend (on a
+    revision since it last changed: :func:`~narl_highway.results_folder.same_backend_revision`)."""
     source = Path(source)
     rev = folder_settings(source).get("engine_revision")
     if not same_backend_revision(rev, "sumo"):

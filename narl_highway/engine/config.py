@@ -8,8 +8,9 @@ from ..semantics import DEFAULT_CONTROL_ZONE_LENGTH, HUMAN, JUNCTION_MODES, ROBO
 
 
 #: the right-of-way options of engine revisions 9-10 (before SUMO's junction mechanism was
-#: the default), for reproducing their figures: ``make_engine(..., **REVISION_10_JUNCTION_RULES)``
-#: or ``narl validate --light-option KEY=VALUE`` for each
+#: the default): ``make_engine(..., **REVISION_10_JUNCTION_RULES)`` or ``narl validate
+#: --light-option KEY=VALUE`` for each. Revision 11's merge fix stays, so Colorado's figures
+#: differ a little from revision 10's (CHANGELOG.md)
 REVISION_10_JUNCTION_RULES = dict(foe_visibility=0.0, lane_change="none", held_rv_approach="registered",
                                   leave_speed="free", time_to_impatience=0.0, inside_foes="hold",
                                   standing_foes="ignore")

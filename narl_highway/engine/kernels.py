@@ -733,8 +733,8 @@ def junction_blocked(decisions, approaches, link_sig, lane_rear, lane_rear_speed
     impatient = time_to_impatience > 0.0
     link_eta = np.full(n_links, np.inf)
     link_eta_braking = np.full(n_links, np.inf)
-    # standing_foes='request' (the default; 'ignore' before revision 11): a front vehicle standing (or slower than
-    # 1 m/s) within SUMO's registration reach of its line requests to pass, as SUMO's
+    # standing_foes='request' (the default; 'ignore' before revision 11): a front vehicle
+    # standing (or slower than 1 m/s) within SUMO's registration reach of its line requests to pass, as SUMO's
     # vehicle sets its request on the link ahead whatever its speed; it arrives
     # accelerating. Not an RV held by its Stop (its stop ahead ends its look-ahead)
     link_eta_standing = np.full(n_links, np.inf)
@@ -843,8 +843,8 @@ def junction_blocked(decisions, approaches, link_sig, lane_rear, lane_rear_speed
                     if foe_yield[r] and s < 0 and lane_link_offset[lane[o]] + pos[o] - length[o] < foe_cross_other[r]:
                         occ = True
                         break
-                    # inside_foes='hold_link' (the default; 'hold' before revision 11): a foe it yields to holds it
-                    # until the foe has left the first internal lane of its link, past the
+                    # inside_foes='hold_link' (the default; 'hold' before revision 11): a foe it
+                    # yields to holds it until the foe has left the first internal lane of its link, past the
                     # crossing point too (SUMO keeps a vehicle's approach registered on its
                     # entry link, which ends with that lane, until it has left it, and a
                     # minor link waits for every registered foe: blockedByFoe)

@@ -125,8 +125,6 @@ def pass_standing(s_act, lane, pos, speed, length, min_gap, decel, route_base, r
     return out_v[:m], out_l[:m]
 
 
-
-
 @njit(cache=True)
 def incoming_vehicles(s_act, lane, pos, exit_target, route_base, route_len, k, route_edges, lane_internal,
                       lane_length, lane_link, lane_link_offset, link_length, conn_key, conn_to_lane, n_edges):
