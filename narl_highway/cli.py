@@ -203,7 +203,7 @@ def scenario_keep_signals(
     source: str = typer.Argument(..., help="scenario name or folder to start from"),
     at: str = typer.Option(..., "--at", help="intersections that keep their signals: indexes as `narl scenario info` "
                                             "numbers them, or junction ids, comma-separated; or `auto`: the greedy "
-                                            "rule on --seeds (in --backend, at --demand-scale; --strict)"),
+                                            "rule on --seeds (in --backend, at --demand-scale; --strict, --safety)"),
     out: Path = typer.Option(..., "--out", help="scenario folder to write"),
     controller: str = typer.Option("fcfs", help="with --at auto: the controller the rule runs"),
     seeds: str = typer.Option("100,101,102", help="with --at auto: seeds the rule runs (keep them out of what you report)"),
@@ -212,6 +212,9 @@ def scenario_keep_signals(
     workers: int = typer.Option(1, help="with --at auto: runs at a time (SUMO: one process each)"),
     strict: bool = typer.Option(False, "--strict", help="with --at auto: hold the signals' passages and insertion "
                                 "queue exactly (no tolerance for the seeds' noise)"),
+    safety: bool = typer.Option(False, "--safety", help="with --at auto: then also drop each kept signal whose removal "
+                                "holds the throughput, keeps waiting below the signals' and cuts collisions by a "
+                                "quarter or more"),
     name: Optional[str] = typer.Option(None, help="scenario name (default: the folder's name)"),
     force: bool = typer.Option(False, "--force", help="replace an existing scenario folder"),
 ):
@@ -219,12 +222,15 @@ def scenario_keep_signals(
     _need("sumo", "narl scenario keep-signals")
     from .scenarios.keep_signals import keep_signals
 
+    if at != "auto" and (strict or safety):
+        _fail("--strict and --safety belong to the rule: give them with --at auto")
     cmd = ["narl", "scenario", "keep-signals", source, "--at", at, "--out", str(out)]
     if at == "auto":
         cmd += ["--controller", controller, "--seeds", seeds]
         cmd += ["--backend", backend] if backend != "light" else []
         cmd += ["--demand-scale", f"{demand_scale:g}"] if demand_scale != 1.0 else []
         cmd += ["--strict"] if strict else []
+        cmd += ["--safety"] if safety else []
     cmd += ["--name", name] if name is not None else []
     cmd += ["--force"] if force else []
     try:
@@ -240,7 +246,8 @@ def scenario_keep_signals(
             if workers < 1:
                 _fail(f"--workers must be >= 1, got {workers}")
             choice = choose_kept_signals(source, controller, seed_list, backend=backend, demand_scale=demand_scale,
-                                         workers=workers, strict=strict, log=lambda s: console.print(escape(s)))
+                                         workers=workers, strict=strict, safety=safety,
+                                         log=lambda s: console.print(escape(s)))
             if not choice["kept"]:
                 raise KeepSignalsError(f"the rule keeps no signal on {source} ({choice['rule']}): "
                                        f"{controller} waits less than the signals at every intersection; "

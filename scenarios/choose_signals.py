@@ -2,7 +2,7 @@
 
     narl scenario keep-signals SOURCE --at auto --controller fcfs --seeds 100,101,102 --out DIR
 
-The rule, in three passes (in the light engine unless ``--backend sumo`` is given; the
+The rule, in three passes and an optional fourth (in the light engine unless ``--backend sumo`` is given; the
 controller at the scenario's RV share and at ``--demand-scale``):
 
 1. **Where the RVs wait more.** Run HV-Signalized and the controller on SOURCE (every
@@ -14,6 +14,11 @@ controller at the scenario's RV share and at ``--demand-scale``):
    signals' (its deficit), and run again.
 3. **Drop what is not needed.** Try removing each kept signal, the last added first;
    a removal stays if the controller still holds the signals' throughput and waits less.
+4. **Safety** (``--safety``, off by default). Try removing each signal still kept, the
+   last added first; a removal stays if the controller still holds the signals'
+   throughput, still waits less than the signals, and collides at most
+   :data:`SAFETY_CUT` times as often (a signal whose plan makes collisions, such as
+   Colorado's intersection 16 with its two foe streams on green at once, goes).
 
 *Holds the signals' throughput*: over the seeds, passages at least 98 % of the signals',
 no more total time spent, and an insertion queue no longer than the signals' by more
@@ -42,6 +47,10 @@ TOLERANCE = {"passages": 0.98, "queue": (1.10, 5.0)}  # passages >= 0.98 x; queu
 #: ``strict``: the signals' figures themselves (what a target "no fewer passages, no longer
 #: queue" asks), for many seeds or a backend whose queue the default lets grow
 STRICT = {"passages": 1.0, "queue": (1.0, 0.0)}
+#: ``safety``: a kept signal goes if the controller then collides at most this many times
+#: as often (pooled over the seeds), with the throughput held and waiting below the signals'
+#: (a quarter fewer collisions: more than three seeds' means move by, so not noise)
+SAFETY_CUT = 0.75
 DURATION_S = 1500.0  # the length of `narl evaluate`'s runs
 FIGURES = ("mean_waiting", "passages", "arrived", "insertion_queue", "total_time_spent_h", "collisions")
 
@@ -78,10 +87,10 @@ def _runs(scenario: str, controller: str, seeds: Sequence[int], measure_start: f
 def choose_kept_signals(source: str | Path, controller: str = "fcfs", seeds: Sequence[int] = (100, 101, 102),
                         measure_start: float | None = None, backend: str = "light", demand_scale: float = 1.0,
                         workers: int = 1, duration: float = DURATION_S, strict: bool = False,
-                        log: Callable[[str], None] = lambda s: None) -> dict:
+                        safety: bool = False, log: Callable[[str], None] = lambda s: None) -> dict:
     """The greedy rule of the module doc on ``source``, judged in ``backend`` at
-    ``demand_scale`` (``workers`` runs at a time; ``strict``: no tolerance, :data:`STRICT`);
-    returns ``{"kept": [indexes], "trace": [...], "signals": figures, "rule": text, ...}``."""
+    ``demand_scale`` (``workers`` runs at a time; ``strict``: no tolerance, :data:`STRICT`;
+    ``safety``: pass 4); returns ``{"kept": [indexes], "trace": [...], "signals": figures, "rule": text, ...}``."""
     from narl_highway.scenario import load_scenario
 
     from .keep_signals import keep_signals
@@ -144,6 +153,15 @@ def choose_kept_signals(source: str | Path, controller: str = "fcfs", seeds: Seq
                 t = run(trial, f"pass 3: without {i}") if trial else plain
                 if holds(t) and t["mean_waiting"] < got["mean_waiting"]:
                     kept, got = trial, t
+            if safety:
+                for i in reversed(added):
+                    if i not in kept:
+                        continue
+                    trial = [k for k in kept if k != i]
+                    t = run(trial, f"pass 4 (safety): without {i}") if trial else plain
+                    if (holds(t) and t["mean_waiting"] < ref["mean_waiting"]
+                            and t["collisions"] <= SAFETY_CUT * got["collisions"]):
+                        kept, got = trial, t
     criterion = (f"passages >= {tol['passages']:g} x, total time <=, insertion queue <= {q[0]:g} x"
                  + (f" + {q[1]:g}" if q[1] else ""))
     where = f"{backend} engine" if backend == "light" else "SUMO"
@@ -151,9 +169,12 @@ def choose_kept_signals(source: str | Path, controller: str = "fcfs", seeds: Seq
     rule = (f"{controller} on seeds {','.join(map(str, seeds))} ({where}): keep where its waiting per passage exceeds the "
             f"signals', add the largest passage deficit until it holds the signals' throughput ({criterion}), then drop "
             "each kept signal whose removal keeps that and lowers waiting")
+    if safety:
+        rule += (f", then each whose removal keeps that, waiting below the signals' and at most {SAFETY_CUT:g} x the "
+                 "collisions")
     return {"kept": kept, "holds": holds(got), "trace": trace, "signals": {k: ref[k] for k in FIGURES},
             "rule": rule, "criterion": criterion, "controller": controller, "seeds": seeds, "backend": backend,
-            "demand_scale": float(demand_scale), "strict": bool(strict)}
+            "demand_scale": float(demand_scale), "strict": bool(strict), "safety": bool(safety)}
 
 
 def _fmt(f: dict) -> str:

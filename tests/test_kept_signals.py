@@ -143,6 +143,9 @@ def test_the_cli_writes_the_folder_and_info_says_what_is_kept(tmp_path):
     assert r.exit_code == 0 and "intersections 0, 3 keep their signals" in " ".join(r.output.split())
     r = runner.invoke(app, ["scenario", "keep-signals", "grid-2x2", "--at", "7", "--out", str(tmp_path / "bad")])
     assert r.exit_code == 2 and "intersection index 0..3" in " ".join(r.output.split())
+    r = runner.invoke(app, ["scenario", "keep-signals", "grid-2x2", "--at", "0", "--safety", "--out", str(tmp_path / "s")])
+    assert r.exit_code == 2 and "give them with --at auto" in " ".join(r.output.split())
+    assert not (tmp_path / "s").exists()
 
 
 def test_sumo_runs_the_kept_light_and_asks_rvs_only_at_the_others(kept):
@@ -256,6 +259,40 @@ def test_the_automatic_rule_keeps_a_saturated_junction_and_records_its_trace(tmp
     strict = cs.choose_kept_signals("grid-2x2", "fcfs", (100,), strict=True)
     assert strict["kept"] == [1, 2] and not strict["holds"] and strict["strict"]
     assert "insertion queue <= 1 x)" in strict["rule"] and strict["criterion"].startswith("passages >= 1 x")
+
+
+def test_the_safety_pass_drops_a_signal_that_makes_collisions_if_waiting_stays_below_the_signals(monkeypatch):
+    """Pass 4 (``safety``) on a stand-in for the simulations: signal 2 is needed for nothing
+    but waiting, and the kept set collides 4 times as often with it; without it the
+    controller still holds the throughput and waits less than the signals."""
+    from narl_highway.scenarios import choose_signals as cs
+
+    n, waiting_without_2 = 4, [19.0]
+    def fake(scenario, controller, seeds, measure_start, **opts):
+        kept = json.loads((Path(scenario) / "scenario.json").read_text()).get("kept_signals", []) \
+            if isinstance(scenario, str) and Path(scenario).is_dir() else []
+        src = load_scenario("grid-2x2")
+        idx = tuple(sorted(src.controlled.index(j) for j in kept))
+        if controller == "hv_signalized":
+            return dict(mean_waiting=20.0, passages=1000.0, arrived=300.0, insertion_queue=10.0, total_time_spent_h=50.0,
+                        collisions=2.0, per_intersection_passages=[250.0] * n, per_intersection_waiting=[20.0] * n)
+        waits = [5.0, 30.0, 25.0, 5.0]  # pass 1 keeps 1 and 2
+        passes = {(): [250, 150, 200, 250], (1,): [250, 250, 250, 250], (2,): [250, 150, 250, 250],
+                  (1, 2): [250, 250, 250, 250]}[idx]
+        wait = {(): 15.0, (1,): waiting_without_2[0], (2,): 16.0, (1, 2): 17.0}[idx]
+        return dict(mean_waiting=wait, passages=float(sum(passes)), arrived=300.0, insertion_queue=10.0,
+                    total_time_spent_h=45.0, collisions={(1, 2): 4.0}.get(idx, 1.0),
+                    per_intersection_passages=[float(p) for p in passes], per_intersection_waiting=waits)
+
+    monkeypatch.setattr(cs, "_runs", fake)
+    plain = cs.choose_kept_signals("grid-2x2", "fcfs", (100,))
+    assert plain["kept"] == [1, 2] and not plain["safety"]  # pass 3: without 2 it waits more
+    safe = cs.choose_kept_signals("grid-2x2", "fcfs", (100,), safety=True)
+    assert safe["kept"] == [1] and safe["holds"] and safe["safety"] and "collisions" in safe["rule"]
+    assert safe["trace"][-1]["why"].startswith("pass 4 (safety): without 2")
+    # not if the controller would then wait more than the signals
+    waiting_without_2[0] = 21.0
+    assert cs.choose_kept_signals("grid-2x2", "fcfs", (100,), safety=True)["kept"] == [1, 2]
 
 
 def test_the_rule_runs_pooled_over_seeds_in_either_backend_at_the_demand_given():
