@@ -19,7 +19,7 @@ METRIC_ROWS = [
     ("total_time_spent_h", "total time spent (veh-h)", "{:.1f}"), ("mean_travel_time", "mean travel time (s)", "{:.1f}"),
     ("conflicts_controlled", "conflicts (controlled)", "{}"), ("conflicts", "conflicts (all junctions)", "{}"),
     ("collisions", "hard collisions", "{}"), ("forced_commits", "forced commits", "{}"),
-    ("merge_overlaps", "merge overlaps (0 expected)", "{}"),
+    ("merge_overlaps", "merge overlaps (rare)", "{}"),
     ("max_rv_hold", "longest RV hold (s)", "{:.0f}"), ("rv_share_spread", "RV share spread (std)", "{:.3f}"),
 ]
 

@@ -37,8 +37,9 @@ class MetricsRecorder:
         self.rv_conflicts = 0
         self.forced_commits = 0
         # vehicles that, leaving a junction, would have overlapped the vehicle ahead (placed
-        # behind it, or held inside): a physics defect, 0 expected (the engine's merge
-        # leaders prevent it), counted so that it can never come back silently
+        # behind it, or held inside): the engine's merge leaders prevent it but for a rare
+        # case (a late exit-lane switch, about 1 in 24 Colorado runs since revision 11:
+        # docs/fidelity.md), counted so that it can never grow silently
         self.merge_overlaps = 0
         self.merge_overlap_vehicles = np.zeros(0, np.int64)  # those of the last step
         self.collisions = 0
