@@ -147,21 +147,23 @@ def choose_kept_signals(source: str | Path, controller: str = "fcfs", seeds: Seq
             kept = sorted(kept + [best])
             added.append(best)
             got = run(kept, f"pass 2: largest passage deficit against the signals at {best} ({deficit[best]:.0f} per run)")
-        if holds(got):
+        def drop_each(label: str, better: Callable[[dict, dict], bool]) -> None:
+            """Try removing each signal still kept, the last added first; a removal stays if
+            the controller still holds the throughput and ``better(trial, current)``."""
+            nonlocal kept, got
             for i in reversed(added):
+                if i not in kept:
+                    continue
                 trial = [k for k in kept if k != i]
-                t = run(trial, f"pass 3: without {i}") if trial else plain
-                if holds(t) and t["mean_waiting"] < got["mean_waiting"]:
+                t = run(trial, f"{label}: without {i}") if trial else plain
+                if holds(t) and better(t, got):
                     kept, got = trial, t
+
+        if holds(got):
+            drop_each("pass 3", lambda t, cur: t["mean_waiting"] < cur["mean_waiting"])
             if safety:
-                for i in reversed(added):
-                    if i not in kept:
-                        continue
-                    trial = [k for k in kept if k != i]
-                    t = run(trial, f"pass 4 (safety): without {i}") if trial else plain
-                    if (holds(t) and t["mean_waiting"] < ref["mean_waiting"]
-                            and t["collisions"] <= SAFETY_CUT * got["collisions"]):
-                        kept, got = trial, t
+                drop_each("pass 4 (safety)", lambda t, cur: t["mean_waiting"] < ref["mean_waiting"]
+                          and t["collisions"] <= SAFETY_CUT * cur["collisions"])
     criterion = (f"passages >= {tol['passages']:g} x, total time <=, insertion queue <= {q[0]:g} x"
                  + (f" + {q[1]:g}" if q[1] else ""))
     where = f"{backend} engine" if backend == "light" else "SUMO"

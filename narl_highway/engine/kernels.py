@@ -575,6 +575,15 @@ def _threat(o, cross, lane, pos, speed, length, lane_link_offset, lane_link, lin
 
 
 @njit(cache=True)
+def _clear_time(o, cross, lane, pos, speed, length, lane_link_offset):
+    """Seconds until vehicle ``o`` (inside a link) has cleared the point ``cross`` (m along
+    its link) at its speed; inf when it stands."""
+    if speed[o] <= 0.0:
+        return np.inf
+    return (cross - (lane_link_offset[lane[o]] + pos[o] - length[o])) / speed[o]
+
+
+@njit(cache=True)
 def _both_major(link_sig, a, b):
     """Do links ``a`` and ``b`` both have a major green now? Such foes do not hold each
     other (see :func:`junction_blocked`)."""
@@ -832,10 +841,10 @@ def junction_blocked(decisions, approaches, link_sig, lane_rear, lane_rear_speed
                         # inside_timing='timed' (an option, off): not a foe that clears the
                         # point, at its speed, gap_acceptance s before this vehicle could first
                         # reach it (SUMO lets it in behind such a foe; it brakes for it inside)
-                        if inside_timed and not at_wait[i] and speed[o] > 0.0:
-                            d_clear = foe_cross_other[r] - (lane_link_offset[lane[o]] + pos[o] - length[o])
-                            if d_clear / speed[o] + gap_acceptance < _time_to_cover(max(d_link[i] + cs, 0.0), v, accel[x]):
-                                continue
+                        if inside_timed and not at_wait[i] and (
+                                _clear_time(o, foe_cross_other[r], lane, pos, speed, length, lane_link_offset)
+                                + gap_acceptance < _time_to_cover(max(d_link[i] + cs, 0.0), v, accel[x])):
+                            continue
                         occ = True
                         break
                     # a foe with priority over this link (no signal here), halted inside short
@@ -1047,10 +1056,9 @@ def entry_conflicts(veh, link, go, lane, pos, speed, length, lane_link_offset, l
                 if _threat(o, foe_cross_other[r], lane, pos, speed, length, lane_link_offset, lane_link,
                            link_wait, entered_go, waiting_speed):
                     if timed:
-                        d_clear = foe_cross_other[r] - (lane_link_offset[lane[o]] + pos[o] - length[o])
                         d_reach = max(foe_cross_self[r] - (lane_link_offset[lane[x]] + pos[x]), 0.0)
                         t_reach = _time_to_cover(d_reach, speed[x], accel[x])
-                        if speed[o] > 0.0 and d_clear / speed[o] < t_reach:
+                        if _clear_time(o, foe_cross_other[r], lane, pos, speed, length, lane_link_offset) < t_reach:
                             continue
                     out[e] = True
                     break
