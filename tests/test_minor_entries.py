@@ -66,6 +66,8 @@ def test_leaders_and_followers_are_the_side_road_entries(tmp_path, headway):
     assert first.stood > 0.0
     s = summarize(obs.entries)
     assert s["leaders"] == 2 and s["with_follower"] == 1 and s["followed"] == float(first.followed)
+    stood = [x.stood for x in obs.entries if x.stood > 0]
+    assert s["leader_stood"] == len(stood) / 2 and s["leader_stood_mean"] == np.mean(stood)
     assert summarize(obs.entries, at={5})["leaders"] == 0
 
 

@@ -182,7 +182,8 @@ class MinorEntries:
 def summarize(entries: list[Entry], at: set[int] | None = None) -> dict:
     """Shares over the leaders (at the intersections ``at``, or all): with a follower, how
     often it followed; the leaders' foe arrivals (< 4 s, 4-8 s, >= 8 s or none), median time
-    stood, and how often they entered with a foe inside short of the crossing."""
+    stood, the share that stood at all and how long those stood on average, and how often
+    they entered with a foe inside short of the crossing."""
     e = [x for x in entries if at is None or x.intersection in at]
     fol = [x for x in e if x.has_follower]
     arr = np.array([x.foe_arrival for x in e]) if e else np.zeros(0)
@@ -196,6 +197,9 @@ def summarize(entries: list[Entry], at: set[int] | None = None) -> dict:
         "leader_gap_4_8": share((arr >= 4.0) & (arr < 8.0)),
         "leader_gap_ge8": share(arr >= 8.0),
         "leader_stood_median": float(np.median([x.stood for x in e])) if e else float("nan"),
+        "leader_stood": share([x.stood > 0 for x in e]),
+        "leader_stood_mean": float(np.mean([x.stood for x in e if x.stood > 0])) if any(x.stood > 0 for x in e)
+        else float("nan"),
         "inside_moving": share([x.inside_moving > 0 for x in e]),
         "inside_standing": share([x.inside_standing > 0 for x in e]),
     }
@@ -244,7 +248,8 @@ def main(argv=None) -> None:
     if not args.no_sumo:
         rows.append(("sumo", "sumo", {}))
     cols = ("leaders", "with_follower", "followed", "follower_sees_foe_4s", "leader_gap_lt4", "leader_gap_4_8",
-            "leader_gap_ge8", "leader_stood_median", "inside_moving", "inside_standing")
+            "leader_gap_ge8", "leader_stood_median", "leader_stood", "leader_stood_mean", "inside_moving",
+            "inside_standing")
     print("| run | waiting s | passages | " + " | ".join(cols) + " |")
     print("|" + "---|" * (len(cols) + 3))
     for name, backend, opts in rows:
@@ -264,7 +269,7 @@ def main(argv=None) -> None:
             elif not np.isfinite(v):
                 cells.append("n/a")
             else:
-                cells.append(f"{v:.1f}" if c == "leader_stood_median" else f"{v:.0%}")
+                cells.append(f"{v:.1f}" if c in ("leader_stood_median", "leader_stood_mean") else f"{v:.0%}")
         print(f"| {name} | {np.mean(waits):.2f} | {passes:,} | " + " | ".join(cells) + " |")
 
 

@@ -53,6 +53,7 @@ _GRAPH_FIELDS = {
     "link_junction": "idx:junction", "link_local": "tile", "link_from_lane": "idx:lane", "link_to_lane": "idx:lane",
     "link_first_lane": "idx:lane", "link_length": "tile", "link_dir": "tile", "link_tl": "idx:tl",
     "link_tl_index": "tile",
+    "link_priority": "tile",
     "foe_ptr": "ptr:foe", "foe_link": "idx:link", "foe_yield": "tile", "foe_cross_self": "tile",
     "foe_cross_other": "tile", "foe_reverse": "idx:foe",
     "junction_ids": "str", "junction_type": "tile", "junction_xy": "tile", "junction_link_ptr": "ptr:link",

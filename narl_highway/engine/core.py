@@ -27,9 +27,10 @@ from ..network.lanegraph import SIG_GREEN_MINOR, SIG_OFF, LaneGraph
 from ..network.routes import CompiledRoutes
 from ..semantics import GO, STOP
 from .config import EngineConfig
-from .idm import csr_expand, idm_acceleration
+from .idm import idm_acceleration
 from .lanechange import incoming_vehicles, pass_standing
-from .kernels import (Approaches, JunctionDecisions, JunctionRules, JunctionTables, VehicleState, entry_conflicts,
+from .kernels import (Approaches, JunctionDecisions, JunctionRules, JunctionTables, VehicleState, covered_crossings,
+                      entry_conflicts,
                       insert_vehicles, junction_blocked, lane_rear_space, link_leaders, link_members, lookahead,
                       merge_leaders, reach_table, tl_phases, transitions)
 from .invariants import StepSnapshot, check_step
@@ -144,6 +145,14 @@ class Engine:
         owner = np.repeat(np.arange(g.n_links), np.diff(g.foe_ptr))
         self._link_minor = np.zeros(g.n_links, bool)
         self._link_minor[owner[g.foe_yield & (g.foe_cross_self < self._link_wait[owner])]] = True
+        # links that yield at their wait point (inside the junction): minor_links='wait_point'
+        self._link_minor_at_wait = np.zeros(g.n_links, bool)
+        self._link_minor_at_wait[owner[g.foe_yield & (g.foe_cross_self >= self._link_wait[owner])]] = True
+        if c.minor_links == "state":
+            # SUMO's MSLink::havePriority (a lower-case link state): a left turn that yields
+            # only at its wait point inside is a minor link at its line too
+            known = g.link_priority >= 0
+            self._link_minor = np.where(known, g.link_priority == 0, self._link_minor)
         # right of way's static tables and rule parameters (kernels.junction_blocked)
         # per foe pair (i, j): does j yield to i too (the reverse pair's response bit)
         foe_yield_back = np.where(g.foe_reverse >= 0, g.foe_yield[np.maximum(g.foe_reverse, 0)], False)
@@ -153,12 +162,14 @@ class Engine:
         self._junction_tables = JunctionTables(
             self._link_ctrl, self._wait_lane, self._link_wait, g.link_length, g.lane_link, g.lane_link_offset,
             g.foe_ptr, g.foe_link, g.foe_yield, foe_yield_back, g.foe_cross_self, g.foe_cross_other, g.lane_speed,
-            link_equal)
+            link_equal, g.link_first_lane)
         self._junction_rules = JunctionRules(
             float(self.dt), float(c.gap_acceptance), float(c.approach_horizon), bool(c.keep_clear), self._rv_mode,
             float(c.waiting_speed), c.yield_clearance == "link", float(c.time_to_impatience),
             c.leave_speed == "follow", c.foe_arrival == "accelerating", c.inside_foes == "follow",
-            c.standing_foes == "request", c.inside_foes == "hold_link", c.inside_timing == "timed")
+            c.standing_foes == "request", c.inside_foes == "hold_link", c.inside_timing == "timed",
+            c.approach_speed == "limit")
+        self._signals_at = None  # (time, link signal codes): _link_signals' value for that time
         self.metrics = MetricsRecorder(self)
         self.forced_now = np.zeros(0, np.int64)  # vehicles that made a forced commit in the last step
         self._requests = np.zeros(0, np.int64)
@@ -358,11 +369,13 @@ class Engine:
         fv = act[fi]
         horizon = np.maximum(c.approach_horizon, v[fi] ** 2 / (2 * self.decel[fv]) + v[fi] * 3)
         r = self.routes
-        gap_f, lead_f, first_link, exit_lane, exits, exit_dists, app_link, app_dist = lookahead(
+        limit_ahead = c.approach_speed == "limit"
+        gap_f, lead_f, first_link, exit_lane, exits, exit_dists, app_link, app_dist, v_cap_f = lookahead(
             fv, lane[fi], pos[fi], self.k[fv], horizon, self.route_base, self.route_len, r.edges, g.lane_internal,
             g.lane_next, g.lane_length, g.lane_passenger, g.edge_lane_ptr, g.edge_lanes, g.conn_key, g.conn_to_lane,
             g.conn_link, g.n_edges, g.link_first_lane, g.link_to_lane, g.link_length, lane_rear, lane_rear_speed,
-            rear_space, c.max_lookahead_lanes, c.strategic_lookahead, self.exit_target, *self._reach)
+            rear_space, c.max_lookahead_lanes, c.strategic_lookahead, self.exit_target, *self._reach, g.lane_speed,
+            self.speed_factor, self.decel, dt, limit_ahead)
         gap[fi] = gap_f
         lead_v[fi] = lead_f
         # the exit lane a front vehicle saw is the one it takes if it enters in this step
@@ -413,6 +426,20 @@ class Engine:
                 if self._rv_mode:  # an RV's Go (or a forced commit) overrides it, as every yield duty
                     far &= ~(self.is_rv[lv] & ((self.rv_cmd[lv] == GO) | self.committed[lv]) & (self._link_ctrl[link] >= 0))
                 np.minimum.at(stop_dist, fi[rows[far]], d_line[far])
+                if c.minor_links == "wait_point" and len(w_row):
+                    # and at the wait point of a link that yields there (SUMO's internal
+                    # junction link is a minor link of its own): a left turn slows inside,
+                    # towards its wait point, not before its line
+                    wl = e_link[n_line:]
+                    wv = fv[w_row]
+                    wsig = self._link_signals()[wl]
+                    wd = d_stop[n_line:]
+                    vw = self.speed[wv]
+                    far_w = (self._link_minor_at_wait[wl] & ((wsig < 0) | (wsig == SIG_GREEN_MINOR)) & ~blocked[n_line:]
+                             & (wd > c.foe_visibility) & (vw * vw / (2.0 * self.decel[wv]) <= wd + 0.5))
+                    if self._rv_mode:
+                        far_w &= ~(self.is_rv[wv] & (self.entered_go[wv] | (self.rv_cmd[wv] == GO) | self.committed[wv]))
+                    np.minimum.at(stop_dist, fi[w_row[far_w]], wd[far_w])
             entries_forced = np.unique(fv[e_row[forced]])
             self.forced_now = entries_forced
             self.committed[entries_forced] = True
@@ -498,6 +525,12 @@ class Engine:
         eff_dv = v - np.where(use_line, 0.0, lead_v)
         a = idm_acceleration(v, v0, eff_gap, eff_dv, self.accel[act], self.decel[act], self.tau[act],
                              self.delta[act], self.min_gap[act])
+        if limit_ahead:
+            # approach_speed='limit': slow down in time for a slower lane ahead (a turn), at
+            # most at the comfortable deceleration (as SUMO's speed-limit adaptation)
+            a_lim = np.full(len(act), _INF)
+            a_lim[fi] = np.maximum((v_cap_f - v[fi]) / dt, -self.decel[fv])
+            a = np.minimum(a, a_lim)
         a = np.maximum(np.minimum(a, a_merge), -self.emergency[act])
         v_new = np.maximum(v + a * dt, 0.0)
         # never pass through the leader, never overshoot a line it must halt at
@@ -547,18 +580,22 @@ class Engine:
             self._junction_tables, self._junction_rules)
 
     def _link_signals(self) -> np.ndarray:
-        """Signal code of every link now; -1 for links without a running signal."""
+        """Signal code of every link now; -1 for links without a running signal. Computed
+        once per simulated time (read it, do not write it: signal_states copies)."""
+        if self._signals_at is not None and self._signals_at[0] == self.time:
+            return self._signals_at[1]
         g = self.graph
         out = np.full(g.n_links, -1, np.int8)
         if self._any_signal:
             has = self._link_signalled
             phase = tl_phases(self.time, g.tl_offset, g.tl_phase_ptr, g.phase_duration)
             out[has] = g.phase_signal[phase[g.link_tl[has]], g.link_tl_index[has]]
+        self._signals_at = (self.time, out)
         return out
 
     def signal_states(self) -> np.ndarray:
         """Signal code of every link now (SIG_OFF for links without a signal)."""
-        out = self._link_signals()
+        out = self._link_signals().copy()
         out[out < 0] = SIG_OFF
         return out
 
@@ -635,16 +672,8 @@ class Engine:
         g = self.graph
         act = self.active
         inside = act[g.lane_internal[self.lane[act]]]
-        covered = np.zeros(len(g.foe_link), bool)
-        if len(inside):
-            il = self.lane[inside]
-            lp = g.lane_link_offset[il] + self.pos[inside]
-            owner, rows = csr_expand(g.foe_ptr, g.lane_link[il])
-            cross = g.foe_cross_self[rows]
-            cov = (lp[owner] - self.length[inside][owner] <= cross) & (cross <= lp[owner])
-            covered[rows[cov]] = True
-        rev = g.foe_reverse
-        return covered & np.where(rev >= 0, covered[np.maximum(rev, 0)], False)
+        return covered_crossings(inside, self.lane, self.pos, self.length, g.lane_link, g.lane_link_offset, g.foe_ptr,
+                                 g.foe_cross_self, g.foe_reverse)
 
 
 def _empty_entries() -> dict[str, np.ndarray]:

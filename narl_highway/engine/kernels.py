@@ -41,7 +41,7 @@ IMPATIENCE_BRAKING_DELAY = 30.0
 def lookahead(fv, lane0, pos0, k0, horizon, route_base, route_len, route_edges, lane_internal, lane_next,
               lane_length, lane_passenger, edge_lane_ptr, edge_lanes, conn_key, conn_to_lane, conn_link, n_edges,
               link_first_lane, link_to_lane, link_length, lane_rear, lane_rear_speed, rear_space, max_depth,
-              strategic_lookahead, exit_target, slot_ptr, reach_tab):
+              strategic_lookahead, exit_target, slot_ptr, reach_tab, lane_speed, speed_factor, decel, dt, limit_ahead):
     """For lane-front vehicles ``fv``: the gap to the first vehicle ahead on the lanes of
     their route (inf if none within ``horizon``), its speed, the junction link they take
     at the end of their current lane (-1 when on an internal lane or at route end), and
@@ -68,6 +68,7 @@ def lookahead(fv, lane0, pos0, k0, horizon, route_base, route_len, route_edges, 
     # not only those on the lane that feeds the link)
     app_link = np.full((n, APPROACH_LINKS), -1, np.int32)
     app_dist = np.full((n, APPROACH_LINKS), np.inf)
+    v_cap = np.full(n, np.inf)
     for i in range(n):
         v = fv[i]
         cur = lane0[i]
@@ -108,6 +109,14 @@ def lookahead(fv, lane0, pos0, k0, horizon, route_base, route_len, route_edges, 
                 nl = link_first_lane[link]
             if nl < 0:
                 break
+            if limit_ahead:
+                # Euler-safe: after moving vc * dt it can still brake to the limit by the
+                # lane's start (or it reaches the lane in this step at no more than the limit)
+                lim = lane_speed[nl] * speed_factor[v]
+                b = decel[v]
+                vc = max(lim, -b * dt + np.sqrt(b * b * dt * dt + lim * lim + 2.0 * b * max(dist, 0.0)))
+                if vc < v_cap[i]:
+                    v_cap[i] = vc
             if lane_rear[nl] < np.inf:
                 gap[i] = dist + lane_rear[nl]
                 lead_v[i] = lane_rear_speed[nl]
@@ -116,7 +125,7 @@ def lookahead(fv, lane0, pos0, k0, horizon, route_base, route_len, route_edges, 
             cur = nl
             if dist >= horizon[i]:
                 break
-    return gap, lead_v, first_link, exit_lane, exits, exit_dists, app_link, app_dist
+    return gap, lead_v, first_link, exit_lane, exits, exit_dists, app_link, app_dist, v_cap
 
 
 #: :func:`_reach` scores a continuation as edges reached x this + metres (metres < this)
@@ -619,18 +628,24 @@ def _time_to_cover(dist, v, accel):
 
 @njit(cache=True)
 def _leave_time(i, x, lk, end, whole, d_link, exit_to, lane, pos, speed, accel, decel, length, min_gap, tau, delta,
-                speed_factor, lane_speed, lane_link_offset, lane_rear, lane_rear_speed, mem_ptr, members, dt):
+                speed_factor, lane_speed, lane_link_offset, lane_rear, lane_rear_speed, mem_ptr, members, dt,
+                link_first_lane, leave_via_limit):
     """s until vehicle ``x`` has left the first ``end`` m of link ``lk`` (its rear past
     them), as SUMO's ``MSLink::getLeaveTime``: the time to reach the link, accelerating,
     then the link part plus the vehicle's length at the mean of its arrival and leave
     speeds, where the leave speed is lowered to the speed it could follow the vehicle
     ahead with (``adaptLeaveSpeed``: IDM's next speed behind the nearest vehicle ahead on
     the link or, when it decides for the whole link, the rearmost one on its exit lane).
-    So a vehicle that would leave behind a slow one needs a longer gap."""
+    So a vehicle that would leave behind a slow one needs a longer gap. With
+    ``leave_via_limit`` the leave speed is capped by the link's own (internal lane's) speed
+    limit, as SUMO's ``estimateLeaveSpeed`` (a turn is left at the turn's speed)."""
     v = speed[x]
     a = accel[x]
     to = exit_to[i]
-    vmax = max(lane_speed[to] * speed_factor[x], 0.1)
+    lim = lane_speed[to]
+    if leave_via_limit and link_first_lane[lk] >= 0:
+        lim = min(lim, lane_speed[link_first_lane[lk]])
+    vmax = max(lim * speed_factor[x], 0.1)
     dl = max(d_link[i], 0.0)
     t_arr = _time_to_cover(dl, v, a) if dl > 0.0 else 0.0
     v_arr = min(np.sqrt(v * v + 2.0 * a * dl), max(vmax, v))
@@ -674,11 +689,11 @@ VehicleState = namedtuple("VehicleState", "lane pos speed accel decel emergency 
 #: and length; per lane its link and offset in it; the foe pairs (CSR by link)
 JunctionTables = namedtuple("JunctionTables", "link_ctrl wait_lane link_wait link_length lane_link lane_link_offset "
                                               "foe_ptr foe_link foe_yield foe_yield_back foe_cross_self foe_cross_other "
-                                              "lane_speed link_equal")
+                                              "lane_speed link_equal link_first_lane")
 #: the rule parameters (EngineConfig), as numbers
 JunctionRules = namedtuple("JunctionRules", "dt gap_acceptance approach_horizon keep_clear rv_mode waiting_speed "
                                             "clear_link time_to_impatience leave_follow foe_accelerating inside_follow "
-                                            "standing_request inside_hold_link inside_timed")
+                                            "standing_request inside_hold_link inside_timed leave_via_limit")
 
 
 @njit(cache=True)
@@ -725,9 +740,10 @@ def junction_blocked(decisions, approaches, link_sig, lane_rear, lane_rear_speed
     (lane, pos, speed, accel, decel, emergency, length, min_gap, is_rv, rv_cmd, committed, entered_go,
      stand_time, tau, delta, speed_factor) = vehicles
     (link_ctrl, wait_lane, link_wait, link_length, lane_link, lane_link_offset, foe_ptr, foe_link, foe_yield,
-     foe_yield_back, foe_cross_self, foe_cross_other, lane_speed, link_equal) = tables
+     foe_yield_back, foe_cross_self, foe_cross_other, lane_speed, link_equal, link_first_lane) = tables
     (dt, gap_acceptance, approach_horizon, keep_clear, rv_mode, waiting_speed, clear_link, time_to_impatience,
-     leave_follow, foe_accelerating, inside_follow, standing_request, inside_hold_link, inside_timed) = rules
+     leave_follow, foe_accelerating, inside_follow, standing_request, inside_hold_link, inside_timed,
+     leave_via_limit) = rules
     n_links = foe_ptr.shape[0] - 1
     n = veh.shape[0]
     blocked = np.zeros(n, np.bool_)
@@ -819,7 +835,8 @@ def junction_blocked(decisions, approaches, link_sig, lane_rear, lane_rear_speed
             if leave_follow:
                 t_link = _leave_time(i, x, lk, end, hi == np.inf, d_link, exit_to, lane, pos, speed, accel, decel,
                                      length, min_gap, tau, delta, speed_factor, lane_speed, lane_link_offset,
-                                     lane_rear, lane_rear_speed, mem_ptr, members, dt)
+                                     lane_rear, lane_rear_speed, mem_ptr, members, dt, link_first_lane,
+                                     leave_via_limit)
             else:
                 t_link = _time_to_cover(max(d_link[i] + end, 0.0) + length[x], v, accel[x])
         for r in range(foe_ptr[lk], foe_ptr[lk + 1]):
@@ -1024,6 +1041,29 @@ def link_leaders(sub_veh, sub_link, sub_front, lane, pos, speed, length, lane_li
                 d_halt[n] = max(cs - LINK_LEADER_STOP - sub_front[i], 0.0)
                 n += 1
     return row[:n], gap[:n], lead_v[:n], d_halt[:n]
+
+
+@njit(cache=True)
+def covered_crossings(inside, lane, pos, length, lane_link, lane_link_offset, foe_ptr, foe_cross_self, foe_reverse):
+    """Foe-pair rows whose crossing point is covered by vehicles on both links, for the
+    vehicles ``inside`` junctions (:meth:`Engine.collisions_now`)."""
+    nf = foe_cross_self.shape[0]
+    covered = np.zeros(nf, np.bool_)
+    for i in range(inside.shape[0]):
+        o = inside[i]
+        ln = lane[o]
+        front = lane_link_offset[ln] + pos[o]
+        rear = front - length[o]
+        lk = lane_link[ln]
+        for r in range(foe_ptr[lk], foe_ptr[lk + 1]):
+            c = foe_cross_self[r]
+            if rear <= c and c <= front:
+                covered[r] = True
+    both = np.zeros(nf, np.bool_)
+    for r in range(nf):
+        rv = foe_reverse[r]
+        both[r] = covered[r] and rv >= 0 and covered[rv]
+    return both
 
 
 @njit(cache=True)

@@ -22,7 +22,7 @@ import numpy as np
 from ..fileio import atomic_write_bytes
 from .netxml import NetworkError, RawNet, read_net
 
-COMPILER_VERSION = 4
+COMPILER_VERSION = 5
 
 #: connection ``dir`` codes
 DIR_CODES = {"s": 0, "l": 1, "r": 2, "t": 3, "L": 4, "R": 5}
@@ -73,6 +73,7 @@ class LaneGraph:
     link_dir: np.ndarray  # int8 [K] DIR_CODES
     link_tl: np.ndarray  # int32 [K] traffic light program, -1 if none
     link_tl_index: np.ndarray  # int32 [K] index in that program's state string
+    link_priority: np.ndarray  # int8 [K] SUMO's link state has priority (upper case: 'M', 'O', ...): 1; no ('m', '=', 's', ...): 0; not given: -1
     # foe pairs: for link i, rows foe_ptr[i]:foe_ptr[i+1] -----------------------------------
     foe_ptr: np.ndarray  # int32 [K+1]
     foe_link: np.ndarray  # int32 [F] the foe link j
@@ -233,6 +234,7 @@ def compile_lane_graph(net: RawNet, digest: str = "") -> LaneGraph:
     link_dir = np.zeros(K, np.int8)
     link_tl = np.full(K, -1, np.int32)
     link_tl_index = np.full(K, -1, np.int32)
+    link_priority = np.full(K, -1, np.int8)
     lane_next = np.full(L, -1, np.int32)
 
     tl_list = list(net.tl_logics.values())
@@ -271,6 +273,8 @@ def compile_lane_graph(net: RawNet, digest: str = "") -> LaneGraph:
             raise NetworkError(f"{src}: connection via {c.via!r} is not listed in any junction's intLanes")
         link_from_lane[link], link_to_lane[link], link_first[link] = from_lane, to_lane, l_index[c.via]
         link_dir[link] = DIR_CODES.get(c.dir, 0)
+        if c.state:  # SUMO's MSLink::havePriority: an upper-case state
+            link_priority[link] = 1 if "A" <= c.state[0] <= "Z" else 0
         if c.tl is not None and c.tl in tl_index and c.link_index is not None:
             link_tl[link], link_tl_index[link] = tl_index[c.tl], c.link_index
         if lane_pass[from_lane] and lane_pass[to_lane]:
@@ -350,7 +354,7 @@ def compile_lane_graph(net: RawNet, digest: str = "") -> LaneGraph:
         conn_to_lane=conn[:, 3].astype(np.int32), conn_link=conn[:, 4].astype(np.int32),
         link_junction=np.array(link_junction, np.int32), link_local=np.array(link_local, np.int32),
         link_from_lane=link_from_lane, link_to_lane=link_to_lane, link_first_lane=link_first, link_length=link_length,
-        link_dir=link_dir, link_tl=link_tl, link_tl_index=link_tl_index,
+        link_dir=link_dir, link_tl=link_tl, link_tl_index=link_tl_index, link_priority=link_priority,
         foe_ptr=foe_ptr, foe_link=foe_link, foe_yield=np.array([r[2] for r in foe_rows], bool),
         foe_cross_self=np.array([r[3] for r in foe_rows]), foe_cross_other=np.array([r[4] for r in foe_rows]),
         foe_reverse=foe_reverse,

@@ -47,6 +47,7 @@ class RawConnection:
     dir: str
     tl: str | None
     link_index: int | None
+    state: str = ""  # SUMO's link state without signals ('M' major, 'm' minor, '=' equal, 's' stop, ...)
 
 
 @dataclass
@@ -199,6 +200,7 @@ def read_net(path: str | Path) -> RawNet:
                     dir=el.get("dir", "s"),
                     tl=el.get("tl"),
                     link_index=int(el.get("linkIndex")) if el.get("linkIndex") is not None else None,
+                    state=el.get("state", ""),
                 )
             )
         except ValueError:

@@ -1,0 +1,100 @@
+"""Gap acceptance at a priority junction, light engine against SUMO, vehicle by vehicle.
+
+A minor-road vehicle reaches its line just before a major-road vehicle passes; a second
+major vehicle follows G s behind the first. Each backend either lets the minor vehicle in
+between the two (it accepts the gap) or behind the second. The light engine must take
+the same decision as SUMO for every G but at most one (the critical gap may differ by
+one second), and enter within 2 s of SUMO's entry time. With a major vehicle that turns
+(a left turn, which yields at its wait point inside the junction and so reaches the
+crossing slowly), this holds with ``minor_links='wait_point'`` (docs/fidelity.md).
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("libsumo")
+
+from narl_highway.demand import Departures  # noqa: E402
+from narl_highway.scenario import Scenario  # noqa: E402
+from narl_highway.simulation import make_engine  # noqa: E402
+from narl_highway.validation.sumo_backend import make_sumo_engine  # noqa: E402
+
+from nets import junction_entry_times, priority_cross, single_route_demand  # noqa: E402
+
+GAPS = (4.0, 5.0, 6.0, 7.0, 8.0, 10.0)
+MINOR = {"straight": ["SC", "CN"], "left": ["SC", "CW"]}
+
+
+@pytest.fixture(scope="module")
+def cross_net(tmp_path_factory):
+    return priority_cross(tmp_path_factory.mktemp("pcross"))
+
+
+def _entries(net, major, minor, gap, backend, **options):
+    """Entry times (s) of the minor vehicle and the two major ones."""
+    demand = single_route_demand([major, minor])
+    sc = Scenario.from_net(net, demand, controlled=["C"], unsignalized_net=net, name="priority cross")
+    # the minor vehicle (400 m) reaches its line at about 35 s, the first major one (300 m) a
+    # few seconds later
+    dep = Departures(np.array([0.0, 10.0, 10.0 + gap]), np.array([1, 0, 0], np.int32), np.zeros(3, bool),
+                     demand.routes, demand.route_ids, 150.0)
+    make = make_engine if backend == "light" else make_sumo_engine
+    eng = make(sc, departures=dep, duration=150.0, junction_mode="priority", measure_start=0.0, **options)
+    try:
+        return junction_entry_times(eng)
+    finally:
+        if backend == "sumo":
+            eng.close()
+
+
+def _compare(net, major, minor, **options):
+    disagree, worst = 0, 0.0
+    for gap in GAPS:
+        light = _entries(net, major, minor, gap, "light", **options)
+        sumo = _entries(net, major, minor, gap, "sumo")
+        assert np.isfinite(light).all() and np.isfinite(sumo).all(), (gap, light, sumo)
+        disagree += bool(light[0] < light[2]) != bool(sumo[0] < sumo[2])
+        worst = max(worst, abs(light[0] - sumo[0]))
+    return disagree, worst
+
+
+@pytest.mark.parametrize("minor", sorted(MINOR))
+def test_gap_to_a_straight_major_vehicle_is_judged_as_in_sumo(cross_net, minor):
+    disagree, worst = _compare(cross_net, ["WC", "CE"], MINOR[minor])
+    assert disagree <= 1
+    assert worst <= 6.0  # the one gap judged differently moves the entry by that gap
+
+
+@pytest.mark.parametrize("major", [["EC", "CS"], ["WC", "CN"]], ids=["left-across", "left-onto-the-minor-exit"])
+def test_gap_behind_a_turning_major_vehicle_with_wait_point_rule(cross_net, major):
+    disagree, worst = _compare(cross_net, major, MINOR["straight"], minor_links="wait_point")
+    assert disagree == 0
+    assert worst <= 2.0
+
+
+def test_side_road_waits_for_a_left_turn_standing_at_its_wait_point(cross_net):
+    """A main-road left turn (east -> south) stands at its wait point inside the junction
+    while right turns from the west merge into its exit; the side-road vehicle going
+    straight does not yield to those right turns, but it does to the left turn, whose path
+    it crosses beyond the wait point: both backends let it in only after the left turn."""
+    demand = single_route_demand([["WC", "CS"], ["EC", "CS"], ["SC", "CN"]])
+    sc = Scenario.from_net(cross_net, demand, controlled=["C"], unsignalized_net=cross_net, name="priority cross")
+    stream = np.arange(8.0, 60.0, 2.5)  # right turners from the west every 2.5 s
+    times = np.concatenate(([0.0, 10.0], stream))
+    routes = np.concatenate(([2, 1], np.zeros(len(stream), int))).astype(np.int32)
+    dep = Departures(times, routes, np.zeros(len(times), bool), demand.routes, demand.route_ids, 150.0)
+    order = np.argsort(times, kind="stable")
+    dep = Departures(times[order], routes[order], dep.is_rv, demand.routes, demand.route_ids, 150.0)
+    side, left = int(np.flatnonzero(order == 0)[0]), int(np.flatnonzero(order == 1)[0])
+    for make in (make_engine, make_sumo_engine):
+        eng = make(sc, departures=dep, duration=150.0, junction_mode="priority", measure_start=0.0)
+        try:
+            entered = junction_entry_times(eng)
+        finally:
+            if make is make_sumo_engine:
+                eng.close()
+        # the left turn entered long before the last right turner had passed, and stood
+        assert entered[left] < 45.0
+        last_right = max(t for i, t in enumerate(entered) if i not in (side, left) and np.isfinite(t))
+        assert entered[side] > last_right, make.__name__
