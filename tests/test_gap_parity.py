@@ -98,3 +98,31 @@ def test_side_road_waits_for_a_left_turn_standing_at_its_wait_point(cross_net):
         assert entered[left] < 45.0
         last_right = max(t for i, t in enumerate(entered) if i not in (side, left) and np.isfinite(t))
         assert entered[side] > last_right, make.__name__
+
+
+@pytest.mark.xfail(strict=True, reason="known difference (docs/fidelity.md): after a platoon, SUMO's side-road "
+                                       "vehicle refuses gaps of up to 9 s to merge ahead of the next major vehicle; "
+                                       "the light engine takes them from 6 s")
+def test_merge_gap_after_a_platoon_is_judged_as_in_sumo(cross_net):
+    """A side-road right turn (south -> east) stands while a platoon (every 3 s) passes west
+    -> east, then the next major vehicle comes G s behind the platoon's last: does it merge
+    in that gap? The same decision in both backends at every G but one."""
+    demand = single_route_demand([["WC", "CE"], ["SC", "CE"]])
+    sc = Scenario.from_net(cross_net, demand, controlled=["C"], unsignalized_net=cross_net, name="priority cross")
+    platoon = np.arange(10.0, 41.0, 3.0)
+    disagree = 0
+    for gap in (6.0, 7.0, 8.0, 9.0, 10.0):
+        times = np.concatenate(([0.0], platoon, [platoon[-1] + gap]))
+        routes = np.concatenate(([1], np.zeros(len(platoon) + 1, int))).astype(np.int32)
+        dep = Departures(times, routes, np.zeros(len(times), bool), demand.routes, demand.route_ids, 200.0)
+        took = []
+        for make in (make_engine, make_sumo_engine):
+            eng = make(sc, departures=dep, duration=200.0, junction_mode="priority", measure_start=0.0)
+            try:
+                entered = junction_entry_times(eng)
+            finally:
+                if make is make_sumo_engine:
+                    eng.close()
+            took.append(bool(entered[0] < entered[-1]))
+        disagree += took[0] != took[1]
+    assert disagree <= 1
