@@ -31,21 +31,30 @@ def cross_net(tmp_path_factory):
     return priority_cross(tmp_path_factory.mktemp("pcross"))
 
 
-def _entries(net, major, minor, gap, backend, **options):
-    """Entry times (s) of the minor vehicle and the two major ones."""
-    demand = single_route_demand([major, minor])
-    sc = Scenario.from_net(net, demand, controlled=["C"], unsignalized_net=net, name="priority cross")
-    # the minor vehicle (400 m) reaches its line at about 35 s, the first major one (300 m) a
-    # few seconds later
-    dep = Departures(np.array([0.0, 10.0, 10.0 + gap]), np.array([1, 0, 0], np.int32), np.zeros(3, bool),
-                     demand.routes, demand.route_ids, 150.0)
+def _entry_times(sc, dep, backend, **options):
+    """Run ``dep`` on ``sc`` without signals in ``backend``: each vehicle's junction entry time (s)."""
     make = make_engine if backend == "light" else make_sumo_engine
-    eng = make(sc, departures=dep, duration=150.0, junction_mode="priority", measure_start=0.0, **options)
+    eng = make(sc, departures=dep, duration=dep.duration, junction_mode="priority", measure_start=0.0, **options)
     try:
         return junction_entry_times(eng)
     finally:
         if backend == "sumo":
             eng.close()
+
+
+def _scenario(net, routes):
+    demand = single_route_demand(routes)
+    return Scenario.from_net(net, demand, controlled=["C"], unsignalized_net=net, name="priority cross"), demand
+
+
+def _entries(net, major, minor, gap, backend, **options):
+    """Entry times (s) of the minor vehicle and the two major ones."""
+    sc, demand = _scenario(net, [major, minor])
+    # the minor vehicle (400 m) reaches its line at about 35 s, the first major one (300 m) a
+    # few seconds later
+    dep = Departures(np.array([0.0, 10.0, 10.0 + gap]), np.array([1, 0, 0], np.int32), np.zeros(3, bool),
+                     demand.routes, demand.route_ids, 150.0)
+    return _entry_times(sc, dep, backend, **options)
 
 
 def _compare(net, major, minor, **options):
@@ -78,26 +87,19 @@ def test_side_road_waits_for_a_left_turn_standing_at_its_wait_point(cross_net):
     while right turns from the west merge into its exit; the side-road vehicle going
     straight does not yield to those right turns, but it does to the left turn, whose path
     it crosses beyond the wait point: both backends let it in only after the left turn."""
-    demand = single_route_demand([["WC", "CS"], ["EC", "CS"], ["SC", "CN"]])
-    sc = Scenario.from_net(cross_net, demand, controlled=["C"], unsignalized_net=cross_net, name="priority cross")
+    sc, demand = _scenario(cross_net, [["WC", "CS"], ["EC", "CS"], ["SC", "CN"]])
     stream = np.arange(8.0, 60.0, 2.5)  # right turners from the west every 2.5 s
     times = np.concatenate(([0.0, 10.0], stream))
     routes = np.concatenate(([2, 1], np.zeros(len(stream), int))).astype(np.int32)
-    dep = Departures(times, routes, np.zeros(len(times), bool), demand.routes, demand.route_ids, 150.0)
     order = np.argsort(times, kind="stable")
-    dep = Departures(times[order], routes[order], dep.is_rv, demand.routes, demand.route_ids, 150.0)
+    dep = Departures(times[order], routes[order], np.zeros(len(times), bool), demand.routes, demand.route_ids, 150.0)
     side, left = int(np.flatnonzero(order == 0)[0]), int(np.flatnonzero(order == 1)[0])
-    for make in (make_engine, make_sumo_engine):
-        eng = make(sc, departures=dep, duration=150.0, junction_mode="priority", measure_start=0.0)
-        try:
-            entered = junction_entry_times(eng)
-        finally:
-            if make is make_sumo_engine:
-                eng.close()
+    for backend in ("light", "sumo"):
+        entered = _entry_times(sc, dep, backend)
         # the left turn entered long before the last right turner had passed, and stood
         assert entered[left] < 45.0
         last_right = max(t for i, t in enumerate(entered) if i not in (side, left) and np.isfinite(t))
-        assert entered[side] > last_right, make.__name__
+        assert entered[side] > last_right, backend
 
 
 @pytest.mark.xfail(strict=True, reason="known difference (docs/fidelity.md): after a platoon, SUMO's side-road "
@@ -107,22 +109,13 @@ def test_merge_gap_after_a_platoon_is_judged_as_in_sumo(cross_net):
     """A side-road right turn (south -> east) stands while a platoon (every 3 s) passes west
     -> east, then the next major vehicle comes G s behind the platoon's last: does it merge
     in that gap? The same decision in both backends at every G but one."""
-    demand = single_route_demand([["WC", "CE"], ["SC", "CE"]])
-    sc = Scenario.from_net(cross_net, demand, controlled=["C"], unsignalized_net=cross_net, name="priority cross")
+    sc, demand = _scenario(cross_net, [["WC", "CE"], ["SC", "CE"]])
     platoon = np.arange(10.0, 41.0, 3.0)
     disagree = 0
     for gap in (6.0, 7.0, 8.0, 9.0, 10.0):
         times = np.concatenate(([0.0], platoon, [platoon[-1] + gap]))
         routes = np.concatenate(([1], np.zeros(len(platoon) + 1, int))).astype(np.int32)
         dep = Departures(times, routes, np.zeros(len(times), bool), demand.routes, demand.route_ids, 200.0)
-        took = []
-        for make in (make_engine, make_sumo_engine):
-            eng = make(sc, departures=dep, duration=200.0, junction_mode="priority", measure_start=0.0)
-            try:
-                entered = junction_entry_times(eng)
-            finally:
-                if make is make_sumo_engine:
-                    eng.close()
-            took.append(bool(entered[0] < entered[-1]))
+        took = [bool(e[0] < e[-1]) for e in (_entry_times(sc, dep, b) for b in ("light", "sumo"))]
         disagree += took[0] != took[1]
     assert disagree <= 1
