@@ -102,20 +102,32 @@ def test_side_road_waits_for_a_left_turn_standing_at_its_wait_point(cross_net):
         assert entered[side] > last_right, backend
 
 
-@pytest.mark.xfail(strict=True, reason="known difference (docs/fidelity.md): after a platoon, SUMO's side-road "
-                                       "vehicle refuses gaps of up to 9 s to merge ahead of the next major vehicle; "
-                                       "the light engine takes them from 6 s")
-def test_merge_gap_after_a_platoon_is_judged_as_in_sumo(cross_net):
+def _merge_after_platoon(net, **options):
     """A side-road right turn (south -> east) stands while a platoon (every 3 s) passes west
     -> east, then the next major vehicle comes G s behind the platoon's last: does it merge
-    in that gap? The same decision in both backends at every G but one."""
-    sc, demand = _scenario(cross_net, [["WC", "CE"], ["SC", "CE"]])
+    in that gap? The number of G (of 6-10 s) at which the backends decide differently."""
+    sc, demand = _scenario(net, [["WC", "CE"], ["SC", "CE"]])
     platoon = np.arange(10.0, 41.0, 3.0)
     disagree = 0
     for gap in (6.0, 7.0, 8.0, 9.0, 10.0):
         times = np.concatenate(([0.0], platoon, [platoon[-1] + gap]))
         routes = np.concatenate(([1], np.zeros(len(platoon) + 1, int))).astype(np.int32)
         dep = Departures(times, routes, np.zeros(len(times), bool), demand.routes, demand.route_ids, 200.0)
-        took = [bool(e[0] < e[-1]) for e in (_entry_times(sc, dep, b) for b in ("light", "sumo"))]
-        disagree += took[0] != took[1]
-    assert disagree <= 1
+        light = _entry_times(sc, dep, "light", **options)
+        sumo = _entry_times(sc, dep, "sumo")
+        disagree += bool(light[0] < light[-1]) != bool(sumo[0] < sumo[-1])
+    return disagree
+
+
+def test_merge_after_a_platoon_with_sumos_merge_speed_check(cross_net):
+    """SUMO's vehicle that has stood (impatience > 0) assumes a foe brakes only at its
+    deceleration x that impatience, so it does not merge ahead of one that could then not
+    follow it safely: with ``merge_speeds='sumo'`` the light engine refuses the same gaps."""
+    assert _merge_after_platoon(cross_net, merge_speeds="sumo") == 0
+
+
+@pytest.mark.xfail(strict=True, reason="known difference (docs/fidelity.md): by default the light engine has no "
+                                       "merge-speed check, so after a platoon it merges into gaps of 6-9 s that SUMO "
+                                       "refuses")
+def test_merge_after_a_platoon_by_default(cross_net):
+    assert _merge_after_platoon(cross_net) <= 1

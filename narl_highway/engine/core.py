@@ -162,13 +162,13 @@ class Engine:
         self._junction_tables = JunctionTables(
             self._link_ctrl, self._wait_lane, self._link_wait, g.link_length, g.lane_link, g.lane_link_offset,
             g.foe_ptr, g.foe_link, g.foe_yield, foe_yield_back, g.foe_cross_self, g.foe_cross_other, g.lane_speed,
-            link_equal, g.link_first_lane)
+            link_equal, g.link_first_lane, g.link_to_lane)
         self._junction_rules = JunctionRules(
             float(self.dt), float(c.gap_acceptance), float(c.approach_horizon), bool(c.keep_clear), self._rv_mode,
             float(c.waiting_speed), c.yield_clearance == "link", float(c.time_to_impatience),
             c.leave_speed == "follow", c.foe_arrival == "accelerating", c.inside_foes == "follow",
             c.standing_foes == "request", c.inside_foes == "hold_link", c.inside_timing == "timed",
-            c.approach_speed == "limit")
+            c.approach_speed == "limit", c.merge_speeds == "sumo")
         self._signals_at = None  # (time, link signal codes): _link_signals' value for that time
         self.metrics = MetricsRecorder(self)
         self.forced_now = np.zeros(0, np.int64)  # vehicles that made a forced commit in the last step

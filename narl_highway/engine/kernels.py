@@ -673,7 +673,31 @@ def _leave_time(i, x, lk, end, whole, d_link, exit_to, lane, pos, speed, accel, 
         s_star = min_gap[x] + max(0.0, v_lv * tau[x] + v_lv * (v_lv - lead_v) / (2.0 * np.sqrt(a * decel[x])))
         acc = a * (1.0 - (v_lv / vmax) ** delta[x] - (s_star / s) ** 2)
         v_lv = min(v_lv, max(v_lv + max(acc, -decel[x] * 10.0) * dt, 0.0))
-    return t_arr + (max(end + min(d_link[i], 0.0), 0.0) + length[x]) / max(0.5 * (v_arr + v_lv), 0.1)
+    return t_arr + (max(end + min(d_link[i], 0.0), 0.0) + length[x]) / max(0.5 * (v_arr + v_lv), 0.1), t_arr, v_lv
+
+
+@njit(cache=True)
+def _foe_speed_braking(d, v, t_foe, t_ego, b, imp, dt):
+    """SUMO's speed at which an approaching foe ``d`` m from its line at ``v`` m/s (arriving
+    in ``t_foe`` s) reaches it when it brakes for a yielding vehicle that arrives in
+    ``t_ego`` s: with the yielding vehicle's impatience ``imp`` > 0, braking only at
+    ``b * imp`` from then (``MSLink::computeFoeArrivalTimeBraking``); with none, its own
+    braking arrival speed at ``b`` (0 if it can stop before the line)."""
+    if imp <= 0.0 or t_ego >= t_foe:
+        return 0.0 if v * v <= 2.0 * b * d else np.sqrt(max(v * v - 2.0 * b * d, 0.0))
+    t_e = np.ceil(t_ego / dt - 1e-9) * dt  # the yielding vehicle's arrival, on a step
+    if t_e >= t_foe:
+        return 0.0 if v * v <= 2.0 * b * d else np.sqrt(max(v * v - 2.0 * b * d, 0.0))
+    m = b * imp
+    v_avg = d / (t_foe + dt)
+    if 0.5 * v_avg * v_avg / m <= d - v_avg * t_e:
+        return 0.0  # it can still brake to a stop at m
+    dtt = t_foe - t_e
+    dd = dtt * m
+    aa = dtt * dd / 2.0
+    root = 4.0 * (v_avg - dd) * (v_avg - dd) - 8.0 * m * aa
+    x = (np.sqrt(max(root, 0.0)) * -0.5 - dd + v_avg) / m
+    return max(v_avg - (dtt + x) * m, 0.0)
 
 
 #: the decisions :func:`junction_blocked` makes, one row each: vehicle, link, the distance
@@ -689,11 +713,12 @@ VehicleState = namedtuple("VehicleState", "lane pos speed accel decel emergency 
 #: and length; per lane its link and offset in it; the foe pairs (CSR by link)
 JunctionTables = namedtuple("JunctionTables", "link_ctrl wait_lane link_wait link_length lane_link lane_link_offset "
                                               "foe_ptr foe_link foe_yield foe_yield_back foe_cross_self foe_cross_other "
-                                              "lane_speed link_equal link_first_lane")
+                                              "lane_speed link_equal link_first_lane link_to_lane")
 #: the rule parameters (EngineConfig), as numbers
 JunctionRules = namedtuple("JunctionRules", "dt gap_acceptance approach_horizon keep_clear rv_mode waiting_speed "
                                             "clear_link time_to_impatience leave_follow foe_accelerating inside_follow "
-                                            "standing_request inside_hold_link inside_timed leave_via_limit")
+                                            "standing_request inside_hold_link inside_timed leave_via_limit "
+                                            "merge_check")
 
 
 @njit(cache=True)
@@ -740,10 +765,10 @@ def junction_blocked(decisions, approaches, link_sig, lane_rear, lane_rear_speed
     (lane, pos, speed, accel, decel, emergency, length, min_gap, is_rv, rv_cmd, committed, entered_go,
      stand_time, tau, delta, speed_factor) = vehicles
     (link_ctrl, wait_lane, link_wait, link_length, lane_link, lane_link_offset, foe_ptr, foe_link, foe_yield,
-     foe_yield_back, foe_cross_self, foe_cross_other, lane_speed, link_equal, link_first_lane) = tables
+     foe_yield_back, foe_cross_self, foe_cross_other, lane_speed, link_equal, link_first_lane, link_to_lane) = tables
     (dt, gap_acceptance, approach_horizon, keep_clear, rv_mode, waiting_speed, clear_link, time_to_impatience,
      leave_follow, foe_accelerating, inside_follow, standing_request, inside_hold_link, inside_timed,
-     leave_via_limit) = rules
+     leave_via_limit, merge_check) = rules
     n_links = foe_ptr.shape[0] - 1
     n = veh.shape[0]
     blocked = np.zeros(n, np.bool_)
@@ -811,6 +836,34 @@ def junction_blocked(decisions, approaches, link_sig, lane_rear, lane_rear_speed
                 tb = max(t, d / (0.5 * (v + np.sqrt(v2))))
             if tb < link_eta_braking[lk]:
                 link_eta_braking[lk] = tb
+    # merge_speeds='sumo': per link, the moving vehicles approaching it (CSR), for the
+    # merge-speed check below
+    ap_ptr = np.zeros(n_links + 1, np.int64)
+    n_ap = 0
+    if merge_check:
+        for i in range(app_veh.shape[0]):
+            if speed[app_veh[i]] <= 1.0:
+                continue
+            for j in range(app_link.shape[1]):
+                lk = app_link[i, j]
+                if lk >= 0 and app_dist[i, j] < approach_horizon:
+                    ap_ptr[lk + 1] += 1
+                    n_ap += 1
+        for lk in range(n_links):
+            ap_ptr[lk + 1] += ap_ptr[lk]
+    ap_veh = np.empty(n_ap, np.int64)
+    ap_dist = np.empty(n_ap)
+    if merge_check:
+        fill = ap_ptr[:-1].copy()
+        for i in range(app_veh.shape[0]):
+            if speed[app_veh[i]] <= 1.0:
+                continue
+            for j in range(app_link.shape[1]):
+                lk = app_link[i, j]
+                if lk >= 0 and app_dist[i, j] < approach_horizon:
+                    ap_veh[fill[lk]] = app_veh[i]
+                    ap_dist[fill[lk]] = app_dist[i, j]
+                    fill[lk] += 1
     for i in range(n):
         x = veh[i]
         v = speed[x]
@@ -830,13 +883,15 @@ def junction_blocked(decisions, approaches, link_sig, lane_rear, lane_rear_speed
         # SUMO's rule: the time to leave the link part decided for (the whole link, or up
         # to the wait point), accelerating from v; the same for every foe of the link
         t_link = 0.0
+        t_arr_ego = 0.0
+        v_leave = 0.0
         if clear_link:
             end = link_length[lk] if hi == np.inf else hi
             if leave_follow:
-                t_link = _leave_time(i, x, lk, end, hi == np.inf, d_link, exit_to, lane, pos, speed, accel, decel,
-                                     length, min_gap, tau, delta, speed_factor, lane_speed, lane_link_offset,
-                                     lane_rear, lane_rear_speed, mem_ptr, members, dt, link_first_lane,
-                                     leave_via_limit)
+                t_link, t_arr_ego, v_leave = _leave_time(
+                    i, x, lk, end, hi == np.inf, d_link, exit_to, lane, pos, speed, accel, decel, length, min_gap, tau,
+                    delta, speed_factor, lane_speed, lane_link_offset, lane_rear, lane_rear_speed, mem_ptr, members,
+                    dt, link_first_lane, leave_via_limit)
             else:
                 t_link = _time_to_cover(max(d_link[i] + end, 0.0) + length[x], v, accel[x])
         for r in range(foe_ptr[lk], foe_ptr[lk + 1]):
@@ -890,6 +945,20 @@ def junction_blocked(decisions, approaches, link_sig, lane_rear, lane_rear_speed
                     eta = min(eta, link_eta_standing[f] + imp * IMPATIENCE_BRAKING_DELAY)
                 if eta < t_clear + gap_acceptance:
                     yld = True
+                elif merge_check and leave_follow and hi == np.inf and link_to_lane[f] == link_to_lane[lk]:
+                    # merge_speeds='sumo': leading a merge onto the foe's lane, each foe
+                    # that arrives after this vehicle has left must be able to follow it:
+                    # blocked if its speed at the line, braking as SUMO assumes it does
+                    # (at its deceleration x this vehicle's impatience), needs more room to
+                    # stop than this vehicle's leave speed (MSLink::blockedByFoe,
+                    # unsafeMergeSpeeds)
+                    for q in range(ap_ptr[f], ap_ptr[f + 1]):
+                        a = ap_veh[q]
+                        fv = speed[a]
+                        fasb = _foe_speed_braking(ap_dist[q], fv, ap_dist[q] / fv, t_arr_ego, decel[a], imp, dt)
+                        if v_leave * v_leave / decel[x] <= fasb * fasb / decel[a]:
+                            yld = True
+                            break
         b = occ or yld
         if s >= 0:
             can_stop = v * v / (2.0 * decel[x]) <= d_stop[i] + 0.5
