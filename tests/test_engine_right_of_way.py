@@ -468,7 +468,7 @@ def _minor_blocked_by_a_standing_foe(request: bool, foe_dist: float = 0.3, foe_h
                             f64(10.0, 10.0), np.full(4, 14.0), b(equal, equal), np.array([-1, 3], np.int32),
                             np.array([2, 2], np.int32))
     rules = JunctionRules(1.0, 1.0, 200.0, True, True, 0.1, True, 300.0 if ego_stood else 0.0, False, accelerating,
-                          False, request, hold_link, timed, False, False)
+                          False, request, hold_link, timed, False, False, False)
     mem_ptr, members = (i64(0, 0, 1), i64(1)) if inside else (np.zeros(3, np.int64), np.zeros(0, np.int64))
     blocked, _ = junction_blocked(decisions, approaches, np.array([-1, -1], np.int8), np.full(4, inf), np.zeros(4),
                                   mem_ptr, members, vehicles, tables, rules)

@@ -36,6 +36,7 @@ class EngineConfig:
     standing_foes: str = "request"  # a priority foe standing (or slower than 1 m/s) at the front of its lane: 'ignore' (not counted as approaching; before engine revision 11) | 'request' (default: within SUMO's registration reach of its line it counts as arriving, accelerating, as SUMO's vehicle sets its request on the link ahead whatever its speed; not an RV held by its Stop, nor a foe that yields to the vehicle's link too, nor one at a right-before-left junction, where such requests wait in a ring that SUMO breaks; docs/fidelity.md)
     time_to_impatience: float = 300.0  # s stood still (speed < waiting_speed, without a break) after which a yielding vehicle is fully impatient, as SUMO's --time-to-impatience (SUMO's default and the SUMO backend's: 300, the default); 0 disables it (before engine revision 11; docs/fidelity.md)
     merge_speeds: str = "ignore"  # a yielding vehicle merging onto a priority foe's lane ahead of it: 'ignore' (only the arrival window counts) | 'sumo' (also blocked where the foe, braking as SUMO assumes, at its deceleration x the yielding vehicle's impatience, would need more room to stop than the yielding vehicle's leave speed: MSLink::blockedByFoe's unsafeMergeSpeeds; so a vehicle that has stood does not merge ahead of a fast foe; docs/fidelity.md)
+    impatient_arrival: str = "delay"  # how an impatient yielding vehicle reckons a priority foe's arrival: 'delay' (a foe that can stop at its comfortable deceleration counts as arriving IMPATIENCE_BRAKING_DELAY s later, in proportion to impatience) | 'sumo' (the foe brakes only at its deceleration x the impatience, each foe on its own, as SUMO's MSLink::computeFoeArrivalTimeBraking: a vehicle that has stood a little gains almost nothing; docs/fidelity.md)
     approach_speed: str = "free"  # speed limits of the lanes ahead: 'free' (a vehicle adapts to a lane's limit only once on it, so a turn is entered at the approach road's speed and the vehicle brakes inside, up to its emergency deceleration) | 'limit' (it slows at its comfortable deceleration to reach each lane ahead at that lane's limit, as SUMO's vehicle reaches a turn at the turn's speed; docs/fidelity.md)
     approach_horizon: float = 200.0  # m: vehicles farther from a link are not counted as approaching it (at 19 m/s: 10 s, more than a minor-road vehicle needs to clear two major streams)
     depart_speed: float = 0.0  # m/s at insertion (SUMO's default departSpeed=0)
@@ -86,6 +87,8 @@ class EngineConfig:
                              f"got {self.minor_links!r}")
         if self.merge_speeds not in ("ignore", "sumo"):
             raise ValueError(f"engine config: merge_speeds must be 'ignore' or 'sumo', got {self.merge_speeds!r}")
+        if self.impatient_arrival not in ("delay", "sumo"):
+            raise ValueError(f"engine config: impatient_arrival must be 'delay' or 'sumo', got {self.impatient_arrival!r}")
         if self.approach_speed not in ("free", "limit"):
             raise ValueError(f"engine config: approach_speed must be 'free' or 'limit', got {self.approach_speed!r}")
         if self.inside_timing not in ("occupancy", "timed"):

@@ -168,7 +168,7 @@ class Engine:
             float(c.waiting_speed), c.yield_clearance == "link", float(c.time_to_impatience),
             c.leave_speed == "follow", c.foe_arrival == "accelerating", c.inside_foes == "follow",
             c.standing_foes == "request", c.inside_foes == "hold_link", c.inside_timing == "timed",
-            c.approach_speed == "limit", c.merge_speeds == "sumo")
+            c.approach_speed == "limit", c.merge_speeds == "sumo", c.impatient_arrival == "sumo")
         self._signals_at = None  # (time, link signal codes): _link_signals' value for that time
         self.metrics = MetricsRecorder(self)
         self.forced_now = np.zeros(0, np.int64)  # vehicles that made a forced commit in the last step

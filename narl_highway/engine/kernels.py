@@ -677,27 +677,30 @@ def _leave_time(i, x, lk, end, whole, d_link, exit_to, lane, pos, speed, accel, 
 
 
 @njit(cache=True)
-def _foe_speed_braking(d, v, t_foe, t_ego, b, imp, dt):
-    """SUMO's speed at which an approaching foe ``d`` m from its line at ``v`` m/s (arriving
-    in ``t_foe`` s) reaches it when it brakes for a yielding vehicle that arrives in
-    ``t_ego`` s: with the yielding vehicle's impatience ``imp`` > 0, braking only at
-    ``b * imp`` from then (``MSLink::computeFoeArrivalTimeBraking``); with none, its own
-    braking arrival speed at ``b`` (0 if it can stop before the line)."""
+def _foe_braking(d, v, t_foe, t_ego, b, imp, dt):
+    """SUMO's view of an approaching foe ``d`` m from its line at ``v`` m/s (arriving in
+    ``t_foe`` s) by a yielding vehicle that arrives in ``t_ego`` s: (its arrival time when
+    it brakes, its speed at the line then). With the yielding vehicle's impatience ``imp``
+    > 0 the foe is taken to brake only at ``b * imp`` from then
+    (``MSLink::computeFoeArrivalTimeBraking``: 30 s later, at 0 m/s, if it can stop that way;
+    else a little later, hardly slower); with none, it arrives on time at its own braking
+    arrival speed at ``b`` (0 if it can stop before the line)."""
+    own = 0.0 if v * v <= 2.0 * b * d else np.sqrt(max(v * v - 2.0 * b * d, 0.0))
     if imp <= 0.0 or t_ego >= t_foe:
-        return 0.0 if v * v <= 2.0 * b * d else np.sqrt(max(v * v - 2.0 * b * d, 0.0))
+        return t_foe, own
     t_e = np.ceil(t_ego / dt - 1e-9) * dt  # the yielding vehicle's arrival, on a step
-    if t_e >= t_foe:
-        return 0.0 if v * v <= 2.0 * b * d else np.sqrt(max(v * v - 2.0 * b * d, 0.0))
+    if np.floor(t_e / dt + 1e-9) == np.floor(t_foe / dt + 1e-9) or t_e >= t_foe:
+        return t_foe, own  # the foe enters in the same step
     m = b * imp
     v_avg = d / (t_foe + dt)
     if 0.5 * v_avg * v_avg / m <= d - v_avg * t_e:
-        return 0.0  # it can still brake to a stop at m
+        return t_foe + IMPATIENCE_BRAKING_DELAY, 0.0  # it can still brake to a stop at m
     dtt = t_foe - t_e
     dd = dtt * m
     aa = dtt * dd / 2.0
     root = 4.0 * (v_avg - dd) * (v_avg - dd) - 8.0 * m * aa
     x = (np.sqrt(max(root, 0.0)) * -0.5 - dd + v_avg) / m
-    return max(v_avg - (dtt + x) * m, 0.0)
+    return t_foe + x, max(v_avg - (dtt + x) * m, 0.0)
 
 
 #: the decisions :func:`junction_blocked` makes, one row each: vehicle, link, the distance
@@ -718,7 +721,7 @@ JunctionTables = namedtuple("JunctionTables", "link_ctrl wait_lane link_wait lin
 JunctionRules = namedtuple("JunctionRules", "dt gap_acceptance approach_horizon keep_clear rv_mode waiting_speed "
                                             "clear_link time_to_impatience leave_follow foe_accelerating inside_follow "
                                             "standing_request inside_hold_link inside_timed leave_via_limit "
-                                            "merge_check")
+                                            "merge_check impatient_sumo")
 
 
 @njit(cache=True)
@@ -768,7 +771,7 @@ def junction_blocked(decisions, approaches, link_sig, lane_rear, lane_rear_speed
      foe_yield_back, foe_cross_self, foe_cross_other, lane_speed, link_equal, link_first_lane, link_to_lane) = tables
     (dt, gap_acceptance, approach_horizon, keep_clear, rv_mode, waiting_speed, clear_link, time_to_impatience,
      leave_follow, foe_accelerating, inside_follow, standing_request, inside_hold_link, inside_timed,
-     leave_via_limit, merge_check) = rules
+     leave_via_limit, merge_check, impatient_sumo) = rules
     n_links = foe_ptr.shape[0] - 1
     n = veh.shape[0]
     blocked = np.zeros(n, np.bool_)
@@ -836,11 +839,12 @@ def junction_blocked(decisions, approaches, link_sig, lane_rear, lane_rear_speed
                 tb = max(t, d / (0.5 * (v + np.sqrt(v2))))
             if tb < link_eta_braking[lk]:
                 link_eta_braking[lk] = tb
-    # merge_speeds='sumo': per link, the moving vehicles approaching it (CSR), for the
-    # merge-speed check below
+    # merge_speeds / impatient_arrival='sumo': per link, the moving vehicles approaching it
+    # (CSR), for the checks of each foe below
     ap_ptr = np.zeros(n_links + 1, np.int64)
     n_ap = 0
-    if merge_check:
+    per_foe = merge_check or impatient_sumo
+    if per_foe:
         for i in range(app_veh.shape[0]):
             if speed[app_veh[i]] <= 1.0:
                 continue
@@ -853,7 +857,7 @@ def junction_blocked(decisions, approaches, link_sig, lane_rear, lane_rear_speed
             ap_ptr[lk + 1] += ap_ptr[lk]
     ap_veh = np.empty(n_ap, np.int64)
     ap_dist = np.empty(n_ap)
-    if merge_check:
+    if per_foe:
         fill = ap_ptr[:-1].copy()
         for i in range(app_veh.shape[0]):
             if speed[app_veh[i]] <= 1.0:
@@ -938,6 +942,16 @@ def junction_blocked(decisions, approaches, link_sig, lane_rear, lane_rear_speed
                 else:  # time to reach and clear the crossing point, accelerating from v
                     t_clear = _time_to_cover(max(d_link[i] + cs, 0.0) + length[x], v, accel[x])
                 eta = link_eta[f] if imp <= 0.0 else (1.0 - imp) * link_eta[f] + imp * link_eta_braking[f]
+                if impatient_sumo and imp > 0.0:
+                    # impatient_arrival='sumo': each foe's arrival mixed with its braking
+                    # arrival as SUMO computes it for this vehicle (braking at its
+                    # deceleration x impatience), the earliest of them
+                    eta = np.inf
+                    for q in range(ap_ptr[f], ap_ptr[f + 1]):
+                        a = ap_veh[q]
+                        t_f = ap_dist[q] / speed[a]
+                        fatb, _ = _foe_braking(ap_dist[q], speed[a], t_f, t_arr_ego, decel[a], imp, dt)
+                        eta = min(eta, (1.0 - imp) * t_f + imp * fatb)
                 # a standing foe can always stop, so an impatient vehicle counts it
                 # IMPATIENCE_BRAKING_DELAY x impatience later (SUMO's arrivalTimeBraking); not
                 # one that yields to this link too (each would wait for the other)
@@ -955,7 +969,7 @@ def junction_blocked(decisions, approaches, link_sig, lane_rear, lane_rear_speed
                     for q in range(ap_ptr[f], ap_ptr[f + 1]):
                         a = ap_veh[q]
                         fv = speed[a]
-                        fasb = _foe_speed_braking(ap_dist[q], fv, ap_dist[q] / fv, t_arr_ego, decel[a], imp, dt)
+                        _, fasb = _foe_braking(ap_dist[q], fv, ap_dist[q] / fv, t_arr_ego, decel[a], imp, dt)
                         if v_leave * v_leave / decel[x] <= fasb * fasb / decel[a]:
                             yld = True
                             break
