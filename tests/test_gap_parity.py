@@ -16,6 +16,7 @@ import pytest
 pytest.importorskip("libsumo")
 
 from narl_highway.demand import Departures  # noqa: E402
+from narl_highway.semantics import HUMAN  # noqa: E402
 from narl_highway.scenario import Scenario  # noqa: E402
 from narl_highway.simulation import make_engine  # noqa: E402
 from narl_highway.validation.sumo_backend import make_sumo_engine  # noqa: E402
@@ -23,6 +24,7 @@ from narl_highway.validation.sumo_backend import make_sumo_engine  # noqa: E402
 from nets import junction_entry_times, priority_cross, single_route_demand  # noqa: E402
 
 GAPS = (4.0, 5.0, 6.0, 7.0, 8.0, 10.0)
+HUMAN_DECEL = HUMAN.decel  # m/s^2, comfortable
 MINOR = {"straight": ["SC", "CN"], "left": ["SC", "CW"]}
 
 
@@ -131,3 +133,66 @@ def test_merge_after_a_platoon_with_sumos_merge_speed_check(cross_net):
                                        "refuses")
 def test_merge_after_a_platoon_by_default(cross_net):
     assert _merge_after_platoon(cross_net) <= 1
+
+
+@pytest.mark.parametrize("option", ["approach_speed", "minor_links", "merge_speeds", "impatient_arrival"])
+def test_unknown_option_values_are_refused_by_name(cross_net, option):
+    sc, _ = _scenario(cross_net, [["WC", "CE"], ["SC", "CN"]])
+    with pytest.raises(ValueError, match=option):
+        make_engine(sc, duration=10.0, junction_mode="priority", **{option: "sometimes"})
+
+
+def test_foe_braking_matches_sumos_formula():
+    """kernels._foe_braking against MSLink::computeFoeArrivalTimeBraking, by hand."""
+    from narl_highway.engine.kernels import IMPATIENCE_BRAKING_DELAY, _foe_braking
+
+    # no impatience: on time, at its own braking arrival speed (0: it can stop in 150 m)
+    assert _foe_braking(150.0, 13.9, 150.0 / 13.9, 0.5, 4.5, 0.0, 1.0) == (150.0 / 13.9, 0.0)
+    # ... and one that cannot stop (10 m at 13.9 m/s) arrives at sqrt(v^2 - 2 b d)
+    t, v = _foe_braking(10.0, 13.9, 10.0 / 13.9, 0.0, 4.5, 0.0, 1.0)
+    assert v == pytest.approx(np.sqrt(13.9 ** 2 - 2 * 4.5 * 10.0))
+    # strong impatience: braking at 4.5 x 0.9 it stops within 150 m: 30 s later, at 0 m/s
+    t, v = _foe_braking(150.0, 13.9, 150.0 / 13.9, 0.5, 4.5, 0.9, 1.0)
+    assert t == pytest.approx(150.0 / 13.9 + IMPATIENCE_BRAKING_DELAY) and v == 0.0
+    # slight impatience: braking at 4.5 x 0.01 it hardly slows: SUMO's closed form
+    d, v0, t_foe, imp = 150.0, 13.9, 150.0 / 13.9, 0.01
+    m = 4.5 * imp
+    v_avg = d / (t_foe + 1.0)
+    t_e = 1.0  # the yielding vehicle's arrival (0.5 s) on the next step
+    dtt = t_foe - t_e
+    dd, aa = dtt * m, dtt * dtt * m / 2
+    x = (np.sqrt(4 * (v_avg - dd) ** 2 - 8 * m * aa) * -0.5 - dd + v_avg) / m
+    t, v = _foe_braking(d, v0, t_foe, 0.5, 4.5, imp, 1.0)
+    assert t == pytest.approx(t_foe + x) and v == pytest.approx(v_avg - (dtt + x) * m)
+    assert v > 0.9 * v_avg  # so a merge ahead of it is unsafe: the check that holds a stood vehicle
+
+
+def test_turns_are_entered_at_the_turns_speed_with_approach_speed_limit(cross_net):
+    """A major-road left turn (east -> south) with a free way: by default it enters at the
+    road's speed and brakes inside; with approach_speed='limit' it arrives at the turn's
+    limit and never brakes harder than its comfortable deceleration."""
+    sc, demand = _scenario(cross_net, [["EC", "CS"]])
+    dep = Departures(np.array([0.0]), np.array([0], np.int32), np.zeros(1, bool), demand.routes, demand.route_ids,
+                     60.0)
+    seen = {}
+    for mode in ("free", "limit"):
+        eng = make_engine(sc, departures=dep, duration=60.0, junction_mode="priority", measure_start=0.0,
+                          approach_speed=mode)
+        g = eng.graph
+        first_inside, worst_brake, prev = None, 0.0, None
+        while not eng.done:
+            eng.step()
+            if eng.state[0] != 1:
+                continue
+            if prev is not None:
+                worst_brake = max(worst_brake, (prev - eng.speed[0]) / eng.dt)
+            prev = float(eng.speed[0])
+            ln = eng.lane[0]
+            if first_inside is None and g.lane_internal[ln]:
+                first_inside = (float(eng.speed[0]), float(g.lane_speed[ln]))
+        seen[mode] = (first_inside, worst_brake)
+    (v_free, limit), brake_free = seen["free"]
+    (v_lim, _), brake_lim = seen["limit"]
+    assert limit < 13.0  # a turn slower than the road
+    assert v_free > 1.2 * limit and brake_free > HUMAN_DECEL
+    assert v_lim <= 1.05 * limit and brake_lim <= HUMAN_DECEL + 1e-9
