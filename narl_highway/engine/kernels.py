@@ -13,6 +13,7 @@ from numba import njit
 
 from ..network.lanegraph import SIG_GREEN_MAJOR, SIG_RED, SIG_YELLOW
 from ..semantics import GO, STOP
+from .lanechange import group_by
 
 #: junction links recorded per vehicle along its way (within the look-ahead horizon):
 #: each is decided at its line now (over short lanes and small junctions, the third line
@@ -703,6 +704,27 @@ def _foe_braking(d, v, t_foe, t_ego, b, imp, dt):
     return t_foe + x, max(v_avg - (dtt + x) * m, 0.0)
 
 
+@njit(cache=True)
+def _moving_approaches(app_veh, app_link, app_dist, speed, horizon, n_links):
+    """The vehicles faster than 1 m/s approaching each link within ``horizon`` m, as CSR by
+    link: (ptr, vehicle, distance to the link)."""
+    n, k = app_link.shape
+    veh = np.empty(n * k, np.int64)
+    to = np.empty(n * k, np.int64)
+    dist = np.empty(n * k)
+    m = 0
+    for i in range(n):
+        if speed[app_veh[i]] <= 1.0:
+            continue
+        for j in range(k):
+            if app_link[i, j] >= 0 and app_dist[i, j] < horizon:
+                veh[m] = app_veh[i]
+                to[m] = app_link[i, j]
+                dist[m] = app_dist[i, j]
+                m += 1
+    return group_by(to[:m], veh[:m], dist[:m], n_links)
+
+
 #: the decisions :func:`junction_blocked` makes, one row each: vehicle, link, the distance
 #: to the point it must halt at and to the link's start, the range of crossing points
 #: judged, decided at a wait point (else at a line), the lane it will leave onto
@@ -839,35 +861,12 @@ def junction_blocked(decisions, approaches, link_sig, lane_rear, lane_rear_speed
                 tb = max(t, d / (0.5 * (v + np.sqrt(v2))))
             if tb < link_eta_braking[lk]:
                 link_eta_braking[lk] = tb
-    # merge_speeds / impatient_arrival='sumo': per link, the moving vehicles approaching it
-    # (CSR), for the checks of each foe below
-    ap_ptr = np.zeros(n_links + 1, np.int64)
-    n_ap = 0
-    per_foe = merge_check or impatient_sumo
-    if per_foe:
-        for i in range(app_veh.shape[0]):
-            if speed[app_veh[i]] <= 1.0:
-                continue
-            for j in range(app_link.shape[1]):
-                lk = app_link[i, j]
-                if lk >= 0 and app_dist[i, j] < approach_horizon:
-                    ap_ptr[lk + 1] += 1
-                    n_ap += 1
-        for lk in range(n_links):
-            ap_ptr[lk + 1] += ap_ptr[lk]
-    ap_veh = np.empty(n_ap, np.int64)
-    ap_dist = np.empty(n_ap)
-    if per_foe:
-        fill = ap_ptr[:-1].copy()
-        for i in range(app_veh.shape[0]):
-            if speed[app_veh[i]] <= 1.0:
-                continue
-            for j in range(app_link.shape[1]):
-                lk = app_link[i, j]
-                if lk >= 0 and app_dist[i, j] < approach_horizon:
-                    ap_veh[fill[lk]] = app_veh[i]
-                    ap_dist[fill[lk]] = app_dist[i, j]
-                    fill[lk] += 1
+    # merge_speeds / impatient_arrival='sumo': per link, the moving vehicles approaching it,
+    # for the checks of each foe below
+    if merge_check or impatient_sumo:
+        ap_ptr, ap_veh, ap_dist = _moving_approaches(app_veh, app_link, app_dist, speed, approach_horizon, n_links)
+    else:
+        ap_ptr, ap_veh, ap_dist = np.zeros(n_links + 1, np.int64), np.zeros(0, np.int64), np.zeros(0)
     for i in range(n):
         x = veh[i]
         v = speed[x]

@@ -166,16 +166,23 @@ def incoming_vehicles(s_act, lane, pos, exit_target, route_base, route_len, k, r
             tgt[m], veh[m], dist[m] = conn_to_lane[c], v, max(d, 0.0)
             m += 1
             c += 1
-    ptr = np.zeros(n_lanes + 1, np.int64)
-    for j in range(m):
-        ptr[tgt[j] + 1] += 1
-    for ln in range(n_lanes):
-        ptr[ln + 1] += ptr[ln]
+    return group_by(tgt[:m], veh[:m], dist[:m], n_lanes)
+
+
+@njit(cache=True)
+def group_by(key, veh, dist, n_keys):
+    """(vehicle, distance) pairs grouped by ``key`` in [0, ``n_keys``) as CSR: (ptr, vehicle,
+    distance), in their order within each key."""
+    ptr = np.zeros(n_keys + 1, np.int64)
+    for j in range(key.shape[0]):
+        ptr[key[j] + 1] += 1
+    for g in range(n_keys):
+        ptr[g + 1] += ptr[g]
     fill = ptr[:-1].copy()
-    out_v = np.empty(m, np.int64)
-    out_d = np.empty(m)
-    for j in range(m):
-        q = fill[tgt[j]]
+    out_v = np.empty(key.shape[0], np.int64)
+    out_d = np.empty(key.shape[0])
+    for j in range(key.shape[0]):
+        q = fill[key[j]]
         out_v[q], out_d[q] = veh[j], dist[j]
-        fill[tgt[j]] += 1
+        fill[key[j]] += 1
     return ptr, out_v, out_d
