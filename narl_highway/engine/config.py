@@ -16,6 +16,25 @@ REVISION_10_JUNCTION_RULES = dict(foe_visibility=0.0, lane_change="none", held_r
                                   standing_foes="ignore")
 
 
+#: the values each right-of-way option takes (the defaults are EngineConfig's), checked by
+#: EngineConfig.validate
+RULE_CHOICES = {
+    "yield_clearance": ("crossing", "link"),
+    "leave_speed": ("free", "follow"),
+    "foe_arrival": ("current", "accelerating"),
+    "inside_foes": ("hold", "hold_link", "follow"),
+    "held_rv_approach": ("registered", "none"),
+    "lane_change": ("none", "pass_standing"),
+    "standing_foes": ("ignore", "request"),
+    "minor_links": ("yield_at_line", "state", "wait_point"),
+    "merge_speeds": ("ignore", "sumo"),
+    "impatient_arrival": ("delay", "sumo"),
+    "approach_speed": ("free", "limit"),
+    "inside_timing": ("occupancy", "timed"),
+    "conflict_timing": ("occupancy", "timed"),
+}
+
+
 @dataclass(frozen=True)
 class EngineConfig:
     step_length: float = 1.0  # s
@@ -65,36 +84,14 @@ class EngineConfig:
             raise ValueError("engine config: time_to_impatience must be a finite number of seconds in [0, 100000] "
                              f"(0 disables impatience), got {self.time_to_impatience!r}")
         positive("strategic_lookahead", self.strategic_lookahead, 5000.0)
-        if self.yield_clearance not in ("crossing", "link"):
-            raise ValueError(f"engine config: yield_clearance must be 'crossing' or 'link', got {self.yield_clearance!r}")
-        if self.leave_speed not in ("free", "follow"):
-            raise ValueError(f"engine config: leave_speed must be 'free' or 'follow', got {self.leave_speed!r}")
-        if self.foe_arrival not in ("current", "accelerating"):
-            raise ValueError(f"engine config: foe_arrival must be 'current' or 'accelerating', got {self.foe_arrival!r}")
         if not (isinstance(self.foe_visibility, (int, float)) and 0 <= self.foe_visibility <= 100):
             raise ValueError(f"engine config: foe_visibility must be a distance in [0, 100] m (0 disables it), "
                              f"got {self.foe_visibility!r}")
-        if self.inside_foes not in ("hold", "hold_link", "follow"):
-            raise ValueError(f"engine config: inside_foes must be 'hold', 'hold_link' or 'follow', got {self.inside_foes!r}")
-        if self.held_rv_approach not in ("registered", "none"):
-            raise ValueError(f"engine config: held_rv_approach must be 'registered' or 'none', got {self.held_rv_approach!r}")
-        if self.lane_change not in ("none", "pass_standing"):
-            raise ValueError(f"engine config: lane_change must be 'none' or 'pass_standing', got {self.lane_change!r}")
-        if self.standing_foes not in ("ignore", "request"):
-            raise ValueError(f"engine config: standing_foes must be 'ignore' or 'request', got {self.standing_foes!r}")
-        if self.minor_links not in ("yield_at_line", "state", "wait_point"):
-            raise ValueError("engine config: minor_links must be 'yield_at_line', 'state' or 'wait_point', "
-                             f"got {self.minor_links!r}")
-        if self.merge_speeds not in ("ignore", "sumo"):
-            raise ValueError(f"engine config: merge_speeds must be 'ignore' or 'sumo', got {self.merge_speeds!r}")
-        if self.impatient_arrival not in ("delay", "sumo"):
-            raise ValueError(f"engine config: impatient_arrival must be 'delay' or 'sumo', got {self.impatient_arrival!r}")
-        if self.approach_speed not in ("free", "limit"):
-            raise ValueError(f"engine config: approach_speed must be 'free' or 'limit', got {self.approach_speed!r}")
-        if self.inside_timing not in ("occupancy", "timed"):
-            raise ValueError(f"engine config: inside_timing must be 'occupancy' or 'timed', got {self.inside_timing!r}")
-        if self.conflict_timing not in ("occupancy", "timed"):
-            raise ValueError(f"engine config: conflict_timing must be 'occupancy' or 'timed', got {self.conflict_timing!r}")
+        for name, choices in RULE_CHOICES.items():
+            value = getattr(self, name)
+            if value not in choices:
+                allowed = " or ".join((", ".join(f"'{c}'" for c in choices[:-1]), f"'{choices[-1]}'"))
+                raise ValueError(f"engine config: {name} must be {allowed}, got {value!r}")
         if self.junction_mode not in JUNCTION_MODES:
             raise ValueError(f"engine config: junction_mode must be one of {JUNCTION_MODES}, got {self.junction_mode!r}")
         if not (math.isfinite(self.depart_speed) and self.depart_speed >= 0):
