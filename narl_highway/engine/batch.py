@@ -34,8 +34,7 @@ from ..network.routes import CompiledRoutes
 from ..semantics import GO, STOP
 from .config import EngineConfig
 from .core import ACTIVE, PENDING, Engine
-from .idm import csr_expand
-from .kernels import insert_vehicles
+from .kernels import covered_crossing_rows, insert_vehicles
 from .metrics import MetricsRecorder
 
 # How each array field of the network tables is tiled over copies. "tile": copied as is;
@@ -258,16 +257,8 @@ class BatchEngine(Engine):
         g = self.graph
         act = self.active
         inside = act[g.lane_internal[self.lane[act]]]
-        if len(inside) == 0:
-            return np.zeros(0, np.int64)
-        il = self.lane[inside]
-        lp = g.lane_link_offset[il] + self.pos[inside]
-        owner, rows = csr_expand(g.foe_ptr, g.lane_link[il])
-        cross = g.foe_cross_self[rows]
-        cov = (lp[owner] - self.length[inside][owner] <= cross) & (cross <= lp[owner])
-        covered = np.unique(rows[cov]).astype(np.int64)
-        rev = g.foe_reverse[covered]
-        return covered[(rev >= 0) & np.isin(rev, covered)]
+        return covered_crossing_rows(inside, self.lane, self.pos, self.length, g.lane_link, g.lane_link_offset,
+                                     g.foe_ptr, g.foe_cross_self, g.foe_reverse)
 
     # -- insertion -------------------------------------------------------------------
     def _insert(self) -> None:

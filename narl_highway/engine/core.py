@@ -29,7 +29,7 @@ from ..semantics import GO, STOP
 from .config import EngineConfig
 from .idm import idm_acceleration
 from .lanechange import incoming_vehicles, pass_standing
-from .kernels import (Approaches, JunctionDecisions, JunctionRules, JunctionTables, VehicleState, covered_crossings,
+from .kernels import (Approaches, JunctionDecisions, JunctionRules, JunctionTables, VehicleState, covered_crossing_rows,
                       entry_conflicts,
                       insert_vehicles, junction_blocked, lane_rear_space, link_leaders, link_members, lookahead,
                       merge_leaders, reach_table, tl_phases, transitions)
@@ -672,8 +672,10 @@ class Engine:
         g = self.graph
         act = self.active
         inside = act[g.lane_internal[self.lane[act]]]
-        return covered_crossings(inside, self.lane, self.pos, self.length, g.lane_link, g.lane_link_offset, g.foe_ptr,
-                                 g.foe_cross_self, g.foe_reverse)
+        out = np.zeros(len(g.foe_link), bool)
+        out[covered_crossing_rows(inside, self.lane, self.pos, self.length, g.lane_link, g.lane_link_offset,
+                                  g.foe_ptr, g.foe_cross_self, g.foe_reverse)] = True
+        return out
 
 
 def _empty_entries() -> dict[str, np.ndarray]:

@@ -1126,11 +1126,18 @@ def link_leaders(sub_veh, sub_link, sub_front, lane, pos, speed, length, lane_li
 
 
 @njit(cache=True)
-def covered_crossings(inside, lane, pos, length, lane_link, lane_link_offset, foe_ptr, foe_cross_self, foe_reverse):
-    """Foe-pair rows whose crossing point is covered by vehicles on both links, for the
-    vehicles ``inside`` junctions (:meth:`Engine.collisions_now`)."""
-    nf = foe_cross_self.shape[0]
-    covered = np.zeros(nf, np.bool_)
+def covered_crossing_rows(inside, lane, pos, length, lane_link, lane_link_offset, foe_ptr, foe_cross_self,
+                          foe_reverse):
+    """The foe-pair rows, sorted, whose crossing point is covered by vehicles on both links,
+    for the vehicles ``inside`` junctions: sparse, so that a batch of many copies never
+    builds a mask over all their foe rows (:meth:`Engine.collisions_now`,
+    :meth:`BatchEngine.collided_foe_rows`)."""
+    n_rows = 0
+    for i in range(inside.shape[0]):
+        lk = lane_link[lane[inside[i]]]
+        n_rows += foe_ptr[lk + 1] - foe_ptr[lk]
+    rows = np.empty(n_rows, np.int64)
+    m = 0
     for i in range(inside.shape[0]):
         o = inside[i]
         ln = lane[o]
@@ -1140,12 +1147,19 @@ def covered_crossings(inside, lane, pos, length, lane_link, lane_link_offset, fo
         for r in range(foe_ptr[lk], foe_ptr[lk + 1]):
             c = foe_cross_self[r]
             if rear <= c and c <= front:
-                covered[r] = True
-    both = np.zeros(nf, np.bool_)
-    for r in range(nf):
-        rv = foe_reverse[r]
-        both[r] = covered[r] and rv >= 0 and covered[rv]
-    return both
+                rows[m] = r
+                m += 1
+    covered = np.unique(rows[:m])
+    both = np.empty(covered.shape[0], np.int64)
+    k = 0
+    for q in range(covered.shape[0]):
+        rv = foe_reverse[covered[q]]
+        if rv >= 0:
+            at = np.searchsorted(covered, rv)
+            if at < covered.shape[0] and covered[at] == rv:
+                both[k] = covered[q]
+                k += 1
+    return both[:k]
 
 
 @njit(cache=True)
