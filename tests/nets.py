@@ -112,13 +112,19 @@ def merge_net(tmp: Path, kind: str, speed: float = 13.89) -> Path:
         edges = [("ab", "a", "b", 1), ("db", "d", "b", 1), ("bc", "b", "c", 1)]
     else:
         raise ValueError(f"merge_net: unknown kind {kind!r}")
-    nod = tmp / f"{kind}.nod.xml"
-    edg = tmp / f"{kind}.edg.xml"
+    return _netconvert(tmp, kind, nodes, [(e, f, t, n, 1) for e, f, t, n in edges], speed)
+
+
+def _netconvert(tmp: Path, name: str, nodes: dict, edges: list, speed: float) -> Path:
+    """``tmp/name.net.xml`` from priority ``nodes`` {id: (x, y)} and ``edges`` [(id, from, to,
+    lanes, priority)], all at ``speed``, with netconvert (no turnarounds)."""
+    nod = tmp / f"{name}.nod.xml"
+    edg = tmp / f"{name}.edg.xml"
     nod.write_text("<nodes>" + "".join(f'<node id="{n}" x="{x}" y="{y}" type="priority"/>'
                                        for n, (x, y) in nodes.items()) + "</nodes>")
-    edg.write_text("<edges>" + "".join(f'<edge id="{e}" from="{f}" to="{t}" numLanes="{n}" speed="{speed}" priority="1"/>'
-                                       for e, f, t, n in edges) + "</edges>")
-    out = tmp / f"{kind}.net.xml"
+    edg.write_text("<edges>" + "".join(f'<edge id="{e}" from="{f}" to="{t}" numLanes="{n}" speed="{speed}" '
+                                       f'priority="{p}"/>' for e, f, t, n, p in edges) + "</edges>")
+    out = tmp / f"{name}.net.xml"
     subprocess.run([_tool("netconvert"), "--node-files", str(nod), "--edge-files", str(edg), "--no-turnarounds", "true",
                     "-o", str(out)], check=True, capture_output=True)
     return out
@@ -128,15 +134,6 @@ def priority_cross(tmp: Path, minor_arm: float = 400.0, major_arm: float = 300.0
     """A 4-arm priority junction C: a two-way major road W-C-E (priority 3) and a one-way
     minor road S-C-N (priority 1; CS leads back south for the major left turns); 1 lane each."""
     nodes = {"W": (-major_arm, 0), "C": (0, 0), "E": (major_arm, 0), "S": (0, -minor_arm), "N": (0, 200)}
-    edges = [("WC", "W", "C", 3), ("CE", "C", "E", 3), ("EC", "E", "C", 3), ("CW", "C", "W", 3), ("SC", "S", "C", 1),
-             ("CN", "C", "N", 1), ("CS", "C", "S", 1)]
-    nod = tmp / "pcross.nod.xml"
-    edg = tmp / "pcross.edg.xml"
-    nod.write_text("<nodes>" + "".join(f'<node id="{n}" x="{x}" y="{y}" type="priority"/>'
-                                       for n, (x, y) in nodes.items()) + "</nodes>")
-    edg.write_text("<edges>" + "".join(f'<edge id="{e}" from="{f}" to="{t}" numLanes="1" speed="13.89" priority="{p}"/>'
-                                       for e, f, t, p in edges) + "</edges>")
-    out = tmp / "pcross.net.xml"
-    subprocess.run([_tool("netconvert"), "--node-files", str(nod), "--edge-files", str(edg), "--no-turnarounds", "true",
-                    "-o", str(out)], check=True, capture_output=True)
-    return out
+    edges = [("WC", "W", "C", 1, 3), ("CE", "C", "E", 1, 3), ("EC", "E", "C", 1, 3), ("CW", "C", "W", 1, 3),
+             ("SC", "S", "C", 1, 1), ("CN", "C", "N", 1, 1), ("CS", "C", "S", 1, 1)]
+    return _netconvert(tmp, "pcross", nodes, edges, 13.89)
