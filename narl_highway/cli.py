@@ -398,6 +398,9 @@ def bench(
     t = Table(title=f"Colorado Springs, {duration:g} s, HV only, signalized, {len(dep)} departures")
     for col in ("step s", "engine veh-upd/s", "libsumo veh-upd/s", "ratio", "engine wall s", "sumo wall s"):
         t.add_column(col, justify="right")
+    # warm up first: the first run in a process loads the compiled kernels, which is not
+    # the engine's speed (it made the first row of this table up to 20 % slow)
+    make_engine(sc, make_departures(sc, duration=120.0, seed=0, rv_rate=0.0), junction_mode="signal").run()
     for dt in [float(x) for x in step_lengths.split(",")]:
         eng = make_engine(sc, dep, junction_mode="signal", step_length=dt)
         t0 = time.perf_counter()

@@ -27,6 +27,7 @@ from ..network.lanegraph import SIG_GREEN_MINOR, SIG_OFF, LaneGraph
 from ..network.routes import CompiledRoutes
 from ..semantics import GO, STOP
 from .config import EngineConfig
+from .following import integrate, lane_leaders, order_by_lane
 from .idm import idm_acceleration
 from .lanechange import incoming_vehicles, pass_standing
 from .kernels import (Approaches, JunctionDecisions, JunctionRules, JunctionTables, VehicleState, covered_crossing_rows,
@@ -244,9 +245,9 @@ class Engine:
         act = self.active
         if len(act) == 0:
             return
-        order = np.lexsort((self.pos[act], self.lane[act]))  # by (lane, position)
+        order = order_by_lane(self.lane[act], self.pos[act])
         if self.config.lane_change == "pass_standing" and self._pass_standing(act[order]):
-            order = np.lexsort((self.pos[act], self.lane[act]))  # lanes changed: sort again
+            order = order_by_lane(self.lane[act], self.pos[act])  # lanes changed: sort again
         self._advance(act, order)
 
     def _pass_standing(self, s_act: np.ndarray) -> int:
@@ -338,22 +339,8 @@ class Engine:
         g, c, dt = self.graph, self.config, self.dt
         lane, pos, v = self.lane[act], self.pos[act], self.speed[act]
         # --- leaders on the same lane --------------------------------------------------
-        s_act, s_lane, s_pos = act[order], lane[order], pos[order]
-        same = np.append(s_lane[1:] == s_lane[:-1], False)
-        gap = np.full(len(act), _INF)
-        lead_v = np.zeros(len(act))
-        idx_next = np.minimum(np.arange(len(act)) + 1, len(act) - 1)
-        gap_sorted = np.where(same, s_pos[idx_next] - self.length[s_act[idx_next]] - s_pos, _INF)
-        lv_sorted = np.where(same, self.speed[s_act[idx_next]], 0.0)
-        gap[order], lead_v[order] = gap_sorted, lv_sorted
-        front = np.zeros(len(act), bool)
-        front[order] = ~same  # no leader on its own lane
-        # per-lane rearmost vehicle (for look-ahead into the lane)
-        is_rear = np.concatenate(([True], s_lane[1:] != s_lane[:-1]))
-        lane_rear = np.full(g.n_lanes, _INF)
-        lane_rear_speed = np.zeros(g.n_lanes)
-        lane_rear[s_lane[is_rear]] = s_pos[is_rear] - self.length[s_act[is_rear]]
-        lane_rear_speed[s_lane[is_rear]] = self.speed[s_act[is_rear]]
+        gap, lead_v, front, lane_rear, lane_rear_speed = lane_leaders(order, act, self.lane, self.pos, self.speed,
+                                                                      self.length, g.n_lanes)
         # --- look ahead across lane ends for the front vehicles --------------------------
         # inside junctions: where each vehicle will leave (chosen on entering), and how far
         ii = np.flatnonzero(g.lane_internal[lane])
@@ -519,31 +506,19 @@ class Engine:
                 reach = np.maximum(v[r] - self.emergency[mv] * dt, 0.0) * dt
                 np.minimum.at(hard_gap, r, np.maximum(np.maximum(p_gap, p_halt), reach))
         # --- IDM ----------------------------------------------------------------------
-        line_gap = stop_dist - c.stop_line_margin + self.min_gap[act]
-        use_line = line_gap < gap
-        eff_gap = np.where(use_line, line_gap, gap)
-        eff_dv = v - np.where(use_line, 0.0, lead_v)
-        a = idm_acceleration(v, v0, eff_gap, eff_dv, self.accel[act], self.decel[act], self.tau[act],
-                             self.delta[act], self.min_gap[act])
+        a_cap = np.full(len(act), _INF)
         if limit_ahead:
             # approach_speed='limit': slow down in time for a slower lane ahead (a turn), at
             # most at the comfortable deceleration (as SUMO's speed-limit adaptation)
-            a_lim = np.full(len(act), _INF)
-            a_lim[fi] = np.maximum((v_cap_f - v[fi]) / dt, -self.decel[fv])
-            a = np.minimum(a, a_lim)
-        a = np.maximum(np.minimum(a, a_merge), -self.emergency[act])
-        v_new = np.maximum(v + a * dt, 0.0)
-        # never pass through the leader, never overshoot a line it must halt at
-        v_new = np.minimum(v_new, np.maximum(hard_gap, 0.0) / dt)
-        v_new = np.minimum(v_new, np.maximum(stop_dist - c.stop_line_margin, 0.0) / dt)
+            a_cap[fi] = np.maximum((v_cap_f - v[fi]) / dt, -self.decel[fv])
+        v_new = integrate(act, v0, gap, lead_v, stop_dist, a_merge, hard_gap, a_cap, self.speed, self.pos,
+                          self.stand_time, self.accel, self.decel, self.tau, self.delta, self.min_gap, self.emergency,
+                          float(c.stop_line_margin), float(c.waiting_speed), float(dt))
         self._incoming_spare = np.full(g.n_lanes, _INF)
         if len(q_row):
             vq = v_new[q_row]
             spare = -q_vpos - vq * dt - vq * vq / (2.0 * self.decel[q_veh])
             np.minimum.at(self._incoming_spare, q_target, spare)
-        self.speed[act] = v_new
-        self.pos[act] = pos + v_new * dt
-        self.stand_time[act] = np.where(v_new < c.waiting_speed, self.stand_time[act] + dt, 0.0)
         self._transitions(act, rear_space)
 
     def _foe_approaches(self, fv: np.ndarray, app_link: np.ndarray, app_dist: np.ndarray) -> np.ndarray:

@@ -1,9 +1,12 @@
-"""Vectorized Intelligent Driver Model (Treiber et al. 2000), the same law SUMO's
-``carFollowModel="IDM"`` implements. Pure functions over arrays."""
+"""The Intelligent Driver Model (Treiber et al. 2000), the same law SUMO's
+``carFollowModel="IDM"`` implements: written once (``_idm``) and compiled twice, as a
+scalar function for the step's kernels and as a ufunc over arrays. Pure functions."""
 from __future__ import annotations
 
+import math
+
 import numpy as np
-from numba import vectorize
+from numba import njit, vectorize
 
 
 @vectorize(["float64(float64, float64)"], cache=True)
@@ -17,18 +20,25 @@ def power(x, y):
     return x ** y
 
 
-def idm_acceleration(v, v0, gap, dv, accel, decel, tau, delta, min_gap):
-    """IDM acceleration.
+def _idm(v, v0, gap, dv, accel, decel, tau, delta, min_gap):
+    """IDM acceleration of one vehicle (the law; compiled below as a scalar function for
+    the kernels and as a ufunc for arrays, so both give the same bits).
 
     v: own speed (m/s); v0: desired speed; gap: net distance to the leader's rear (m,
-    bumper to bumper, np.inf when free); dv: v - v_leader; accel/decel: a, b; tau: T;
+    bumper to bumper, inf when free); dv: v - v_leader; accel/decel: a, b; tau: T;
     min_gap: s0.
     """
-    s_star = min_gap + np.maximum(0.0, v * tau + v * dv / (2.0 * np.sqrt(accel * decel)))
-    free = 1.0 - power(np.maximum(v, 0.0) / np.maximum(v0, 1e-6), delta)
-    gap = np.maximum(gap, 1e-3)
-    interaction = np.where(np.isfinite(gap), (s_star / gap) ** 2, 0.0)
+    s_star = min_gap + max(0.0, v * tau + v * dv / (2.0 * math.sqrt(accel * decel)))
+    free = 1.0 - (max(v, 0.0) / max(v0, 1e-6)) ** delta
+    gap = max(gap, 1e-3)
+    interaction = (s_star / gap) ** 2  # 0 on a free road (gap inf), as exactly as a branch would give
     return accel * (free - interaction)
+
+
+idm_scalar = njit(cache=True)(_idm)
+idm_acceleration = vectorize(["float64(float64, float64, float64, float64, float64, float64, float64, float64, float64)"],
+                             cache=True)(_idm)
+"""IDM acceleration over arrays (broadcasting as a ufunc); see ``_idm``."""
 
 
 def steady_state_gap(v, v0, tau, delta, min_gap):
