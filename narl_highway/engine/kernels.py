@@ -929,9 +929,9 @@ def junction_blocked(decisions, approaches, link_sig, lane_rear, lane_rear_speed
                         break
                     # inside_foes='hold_link' (the default; 'hold' before revision 11): a foe it
                     # yields to holds it until the foe has left the first internal lane of its link, past the
-                    # crossing point too (SUMO keeps a vehicle's approach registered on its
-                    # entry link, which ends with that lane, until it has left it, and a
-                    # minor link waits for every registered foe: blockedByFoe)
+                    # crossing point too. Chosen on the suite, where it agrees with SUMO best; not
+                    # SUMO's mechanism (its source registers no approach for a vehicle inside;
+                    # docs/fidelity.md, "foes inside a large junction")
                     if inside_hold_link and foe_yield[r] and s != SIG_GREEN_MAJOR and lane_link_offset[lane[o]] <= 0.0:
                         occ = True
                         break
