@@ -193,9 +193,14 @@ def train(args: TrainArgs, progress: bool = True) -> dict:
         torch.set_num_threads(args.threads)  # 1 by default: at small batches threads only add overhead
     run_dir = Path(args.run_dir)
     ckpt_path, state_path = run_dir / "checkpoint.pt", run_dir / "state.json"
-    _check_run_dir(args)  # before any work: nothing in run_dir is touched if it fails
-
+    # the env first (it validates the env config: a bad reward weight is refused with
+    # nothing written), then the run dir, before any training work
     venv = make_vector_env(args)
+    try:
+        _check_run_dir(args)  # nothing in run_dir is touched if it fails
+    except ValueError:
+        venv.close()  # a SUMO env holds this process's one libsumo
+        raise
     env = venv.template  # one copy: the layout and metadata every copy shares
     meta = checkpoint_metadata(env, args)
     start_iter, global_step, episodes, transitions = 0, 0, 0, 0
@@ -379,7 +384,8 @@ _RESUME_FREE = ("rainbow.device", "rainbow.seed", "rainbow.iterations")  # may c
 # the command-line option of a setting, where its name is not the setting's
 _OPTION = {"rainbow.hidden_sizes": "--hidden", "rainbow.env_steps_per_iteration": "--steps-per-iteration",
            "rainbow.target_update_period": "--target-update", "env.reward.alpha": "--neighbor-weight",
-           "env.reward.local_waiting": "--local-waiting", "env.warmup": "--warmup", "env.demand_scale": "--demand-scale",
+           "env.reward.local_waiting": "--local-waiting", "env.reward.conflict_penalty": "--conflict-penalty",
+           "env.warmup": "--warmup", "env.demand_scale": "--demand-scale",
            "rainbow.replay_ratio": "--replay-ratio", "num_envs": "--num-envs"}
 _SAME_NAME = ("scenario", "backend", "policy", "rv_rate", "seed", "duration", "rainbow.learning_starts",
               "rainbow.buffer_capacity", "rainbow.batch_size", "rainbow.train_frequency", "rainbow.gamma")

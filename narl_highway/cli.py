@@ -519,6 +519,8 @@ def train(
     local_waiting: str = typer.Option(
         "own", help="R_local: own (the paper: +w_own on Go, -w_own on Stop) | net (a Go also costs the "
                     "waiting of the most-waiting other direction)"),
+    conflict_penalty: Optional[float] = typer.Option(
+        None, help="R_conflict: what a decision whose junction entry is a conflict costs (default 1, the paper's)"),
     gamma: float = typer.Option(0.99, help="discount factor (the paper: 0.99)"),
     hidden: str = typer.Option("512,512,512", help="hidden layer sizes, comma-separated (the paper: 512,512,512)"),
     demand_scale: float = typer.Option(1.0, help="multiplies every route rate of the scenario's demand"),
@@ -556,7 +558,8 @@ def train(
                          checkpoint_every=checkpoint_every, resume=resume, overwrite=overwrite,
                          num_envs=num_envs, actor_learner=actor_learner == "on", threads=threads,
                          env={"warmup": min(warmup, duration / 2), "demand_scale": demand_scale,
-                              "reward": {"alpha": neighbor_weight, "local_waiting": local_waiting}},
+                              "reward": {"alpha": neighbor_weight, "local_waiting": local_waiting,
+                                         "conflict_penalty": conflict_penalty}},
                          rainbow=cfg)
         r = run_train(args)
     except (ValueError, RuntimeError, FileNotFoundError) as exc:

@@ -133,7 +133,8 @@ def test_cli_refuses_a_bad_actor_learner_value_and_a_negative_ratio(tmp_path):
 
     for opt, want in ((["--actor-learner", "maybe"], "--actor-learner takes on or off"),
                       (["--replay-ratio", "-1"], "--replay-ratio must be a finite number >= 0"),
-                      (["--threads", "0"], "threads must be an integer >= 1, got 0")):
+                      (["--threads", "0"], "threads must be an integer >= 1, got 0"),
+                      (["--conflict-penalty", "-1"], "reward.conflict_penalty")):
         r = CliRunner().invoke(app, ["train", "--scenario", "grid-1x1", "--run-dir", str(tmp_path / "r"), *opt])
         assert r.exit_code == 2 and want in r.output, r.output
         assert not (tmp_path / "r").exists()
