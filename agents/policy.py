@@ -33,6 +33,7 @@ class PolicyController:
         self.name = self.path.stem
         self._builder = None
         self._built_for = None
+        self._shield = None  # the controller that vets its Gos, if it was trained behind one
 
     @property
     def observation(self) -> dict:
@@ -42,8 +43,9 @@ class PolicyController:
         return {**OBSERVATION_DEFAULTS, "type": self.metadata.get("obs_type", "NARL"), **saved}
 
     def env_config(self) -> dict:
-        """The env config keys that make an env build this checkpoint's observation rows."""
-        return {"observation": dict(self.observation)}
+        """The env config keys that make an env build this checkpoint's observation rows
+        and run its actions as in training (behind its shield, if it had one)."""
+        return {"observation": dict(self.observation), "action_shield": self.metadata.get("action_shield")}
 
     # -- the protocol ----------------------------------------------------------------------
     def __call__(self, engine):
@@ -53,7 +55,14 @@ class PolicyController:
             return vehicles, np.zeros(0, np.int8)
         builder = self._observation_builder(engine)
         rows = builder.observe(engine, builder.snapshot(engine), vehicles)
-        return vehicles, np.asarray(self.agent.act(rows["obs"], deterministic=True), np.int8)
+        actions = np.asarray(self.agent.act(rows["obs"], deterministic=True), np.int8)
+        if self.metadata.get("action_shield") is not None:
+            from ..engine.controllers import make_controller, shield_actions
+
+            if self._shield is None:
+                self._shield = make_controller(self.metadata["action_shield"])
+            actions = shield_actions(engine, vehicles, actions, self._shield)
+        return vehicles, actions
 
     def _observation_builder(self, engine):
         if self._built_for is not engine.graph:

@@ -161,7 +161,9 @@ def checkpoint_metadata(env, args: TrainArgs) -> dict:
     return {"scenario": env.scenario.name, "policy": args.policy, "obs_type": env.config["observation"]["type"],
             "obs_dim": int(env.obs_dim), "controlled": list(env.inter.ids), "max_directions": int(env.inter.max_directions),
             # what PolicyController needs to build the same rows from the engine
-            "observation": dict(env.config["observation"])}
+            "observation": dict(env.config["observation"]),
+            # a policy trained behind a shield is run behind it (PolicyController)
+            "action_shield": env.config["action_shield"]}
 
 
 def training_seeds(seed: int, episodes: int, num_envs: int) -> list[int]:
@@ -385,6 +387,7 @@ _RESUME_FREE = ("rainbow.device", "rainbow.seed", "rainbow.iterations")  # may c
 _OPTION = {"rainbow.hidden_sizes": "--hidden", "rainbow.env_steps_per_iteration": "--steps-per-iteration",
            "rainbow.target_update_period": "--target-update", "env.reward.alpha": "--neighbor-weight",
            "env.reward.local_waiting": "--local-waiting", "env.reward.conflict_penalty": "--conflict-penalty",
+           "env.action_shield": "--action-shield",
            "env.warmup": "--warmup", "env.demand_scale": "--demand-scale",
            "rainbow.replay_ratio": "--replay-ratio", "num_envs": "--num-envs"}
 _SAME_NAME = ("scenario", "backend", "policy", "rv_rate", "seed", "duration", "rainbow.learning_starts",

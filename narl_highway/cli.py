@@ -519,6 +519,9 @@ def train(
     local_waiting: str = typer.Option(
         "own", help="R_local: own (the paper: +w_own on Go, -w_own on Stop) | net (a Go also costs the "
                     "waiting of the most-waiting other direction)"),
+    action_shield: Optional[str] = typer.Option(
+        None, help="fcfs: a Go the policy chooses is carried out only where first-come-first-served would grant it "
+                   "(else Stop), in training and wherever the checkpoint runs; default none"),
     conflict_penalty: Optional[float] = typer.Option(
         None, help="R_conflict: what a decision whose junction entry is a conflict costs (default 1, the paper's)"),
     gamma: float = typer.Option(0.99, help="discount factor (the paper: 0.99)"),
@@ -558,8 +561,9 @@ def train(
                          checkpoint_every=checkpoint_every, resume=resume, overwrite=overwrite,
                          num_envs=num_envs, actor_learner=actor_learner == "on", threads=threads,
                          env={"warmup": min(warmup, duration / 2), "demand_scale": demand_scale,
+                              "action_shield": None if action_shield in (None, "none") else action_shield,
                               "reward": {"alpha": neighbor_weight, "local_waiting": local_waiting,
-                                         "conflict_penalty": conflict_penalty}},
+                                         **({} if conflict_penalty is None else {"conflict_penalty": conflict_penalty})}},
                          rainbow=cfg)
         r = run_train(args)
     except (ValueError, RuntimeError, FileNotFoundError) as exc:

@@ -270,3 +270,23 @@ def test_grid_names():
 
     assert grid_size("grid-3x12") == (3, 12)
     assert grid_size("grid-3x") is None and grid_size("colorado_springs") is None and grid_size("xgrid-1x1") is None
+
+
+def test_action_shield_records_the_action_carried_out(cross):
+    """action_shield='fcfs': an all-Go policy's Gos are carried out only where FCFS grants
+    them, and the transitions record what was carried out (what the learner learns)."""
+    from narl_highway.envs.config import ConfigError
+
+    with pytest.raises(ConfigError, match="action_shield"):
+        NarlEnv(short(cross, action_shield="psychic"))
+    for shield in (None, "fcfs"):
+        env = NarlEnv(short(cross, duration=300.0, action_shield=shield))
+        obs, info = env.reset(seed=0)
+        stops = 0
+        for _ in range(400):
+            m = info["action_mask"]
+            obs, r, term, trunc, info = env.step(np.where(m, 1, NO_ACTION))
+            stops += int((info["transitions"].action == 0).sum())
+            if trunc:
+                break
+        assert (stops == 0) if shield is None else (stops > 0), (shield, stops)

@@ -84,3 +84,31 @@ def test_gap_reservation_stops_only_for_a_starved_vehicle_and_only_rvs_that_can_
     assert seen["stop"] > 0 and s["passages"] > 0
     with pytest.raises(ValueError, match="default"):
         gap.GapReservation(default="maybe")
+
+
+def test_the_fcfs_shield_keeps_a_go_only_where_fcfs_grants_it_and_every_stop():
+    """shield_actions (the env's action_shield='fcfs'): whatever the policy answers, a Go
+    survives only where FCFS answers Go for that RV, and a Stop stays a Stop."""
+    from narl_highway.engine.controllers import FirstComeFirstServed, shield_actions
+
+    fcfs = FirstComeFirstServed()
+    rng = np.random.default_rng(0)
+    seen = {"vetoed": 0, "kept": 0}
+
+    def shielded_random(engine):
+        req = engine.decision_requests()
+        veh = req["vehicle"]
+        want = rng.integers(0, 2, len(veh)).astype(np.int8)
+        out = shield_actions(engine, veh, want, fcfs)
+        f_veh, f_act = fcfs(engine)
+        granted = dict(zip(f_veh.tolist(), f_act.tolist()))
+        for v, w, o in zip(veh.tolist(), want.tolist(), out.tolist()):
+            assert o == (GO if (w == GO and granted[v] == GO) else STOP)
+            seen["vetoed"] += w == GO and o == STOP
+            seen["kept"] += o == GO
+        return veh, out
+
+    eng = make_engine("grid-2x2", duration=300.0, seed=3, rv_rate=0.6, junction_mode="rv", measure_start=100.0)
+    eng.run(shielded_random)
+    assert seen["vetoed"] > 50 and seen["kept"] > 50, seen
+    assert len(shield_actions(eng, np.zeros(0, np.int64), np.zeros(0, np.int8), fcfs)) == 0

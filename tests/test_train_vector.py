@@ -1,6 +1,7 @@
 """The vector trainer: B = 1 is today's trainer, the replay ratio, actor/learner, resume."""
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -9,6 +10,7 @@ import torch
 
 from narl_highway.agents.config import RainbowConfig
 from narl_highway.agents.learner import UpdateSchedule
+from narl_highway.agents.policy import PolicyController
 from narl_highway.agents.train import TrainArgs, make_env, train
 
 TINY = dict(hidden_sizes=(32, 32, 32), buffer_capacity=5000, learning_starts=64, batch_size=16,
@@ -138,6 +140,28 @@ def test_cli_refuses_a_bad_actor_learner_value_and_a_negative_ratio(tmp_path):
         r = CliRunner().invoke(app, ["train", "--scenario", "grid-1x1", "--run-dir", str(tmp_path / "r"), *opt])
         assert r.exit_code == 2 and want in r.output, r.output
         assert not (tmp_path / "r").exists()
+
+
+def test_cli_trains_with_the_defaults_and_with_a_shield_and_a_conflict_cost(tmp_path):
+    """Unset reward options are the env's defaults; set ones reach the checkpoint."""
+    from typer.testing import CliRunner
+
+    from narl_highway.cli import app
+
+    tiny = ["--scenario", "grid-1x1", "--policy", "local", "--iterations", "1", "--steps-per-iteration", "30",
+            "--duration", "60", "--warmup", "10", "--learning-starts", "10", "--batch-size", "8", "--hidden", "8,8",
+            "--buffer-capacity", "500", "--device", "cpu"]
+    r = CliRunner().invoke(app, ["train", *tiny, "--run-dir", str(tmp_path / "plain")])
+    assert r.exit_code == 0, r.output
+    r = CliRunner().invoke(app, ["train", *tiny, "--run-dir", str(tmp_path / "shield"), "--action-shield", "fcfs",
+                                 "--conflict-penalty", "5"])
+    assert r.exit_code == 0, r.output
+    state = json.loads((tmp_path / "shield" / "state.json").read_text())
+    assert state["args"]["env"]["reward"]["conflict_penalty"] == 5.0
+    assert PolicyController(tmp_path / "shield" / "policy.pt").metadata["action_shield"] == "fcfs"
+    assert PolicyController(tmp_path / "plain" / "policy.pt").metadata["action_shield"] is None
+    r = CliRunner().invoke(app, ["train", *tiny, "--run-dir", str(tmp_path / "bad"), "--action-shield", "psychic"])
+    assert r.exit_code == 2 and "action_shield" in r.output and not (tmp_path / "bad").exists()
 
 
 def test_several_copies_on_sumo_are_refused_before_any_work(tmp_path):

@@ -72,6 +72,21 @@ class FirstComeFirstServed:
 CONTROLLERS = {"always_go": AlwaysGo, "fcfs": FirstComeFirstServed}
 
 
+def shield_actions(engine, vehicles: np.ndarray, actions: np.ndarray, guard) -> np.ndarray:
+    """``actions`` (Stop/Go) for the awaiting ``vehicles`` with each Go kept only where the
+    controller ``guard`` answers Go for that vehicle too; the others become Stop (a Stop
+    is always safe). ``guard`` reads the engine only (FCFS: what it reserved is the
+    engine's ``rv_cmd``), so a vetoed Go leaves no state behind."""
+    vehicles = np.asarray(vehicles, np.int64)
+    actions = np.asarray(actions, np.int8)
+    if len(vehicles) == 0:
+        return actions
+    g_veh, g_act = guard(engine)
+    allowed = np.zeros(int(max(vehicles.max(), g_veh.max() if len(g_veh) else 0)) + 1, bool)
+    allowed[np.asarray(g_veh, np.int64)[np.asarray(g_act) == GO]] = True
+    return np.where((actions == GO) & allowed[vehicles], GO, STOP).astype(np.int8)
+
+
 def make_controller(name: str):
     try:
         return CONTROLLERS[name]()

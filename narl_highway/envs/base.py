@@ -83,6 +83,7 @@ import numpy as np
 from gymnasium import spaces
 
 from ..backends import create_engine
+from ..engine.controllers import make_controller, shield_actions
 from ..semantics import GO, STOP
 from .config import ConfigError, engine_overrides, merge_config, validate_config
 from .observation import observation_factory
@@ -217,6 +218,9 @@ class NarlEnv(gym.Env):
             "duration": 1500.0,  # s simulated per episode (time limit -> truncated)
             "warmup": 500.0,  # s: start of the measurement window of the episode metrics
             "warmup_controller": None,  # None: agents decide from t = 0; 'always_go' | 'fcfs': answer RVs during warm-up
+            # None: the agents' actions as given | 'fcfs': a Go is kept only where FCFS would
+            # grant it, else Stop; the action carried out is the one the transition records
+            "action_shield": None,
             "step_length": 1.0,  # s per engine sub-step
             "decision_interval": 1.0,  # s between decision steps (a multiple of step_length)
             "control_zone_length": 30.0,  # m before each controlled stop line where RVs decide
@@ -286,9 +290,8 @@ class NarlEnv(gym.Env):
         self.reward_fn = NarlReward.from_config(c["reward"], c["rv_rate"], default_alpha=self.builder.neighbor_weight)
         self._warm_ctrl = None
         if c["warmup_controller"] is not None:
-            from ..engine.controllers import make_controller
-
             self._warm_ctrl = make_controller(c["warmup_controller"])
+        self._shield = make_controller(c["action_shield"]) if c["action_shield"] is not None else None
         self.metadata = dict(self.metadata, render_fps=max(1, int(round(1.0 / c["step_length"]))))
 
     def make_builder(self, graph, inter, routes):
@@ -367,6 +370,8 @@ class NarlEnv(gym.Env):
         n = self._n_slots
         veh = self._slot_rv[:n].copy()
         a = act[:n].astype(np.int8)
+        if self._shield is not None:
+            a = shield_actions(self.engine, veh, a, self._shield)
         decided = self._decision_rewards(a)
         self._open[veh] = True
         self._open_obs[veh] = self._slot_rows["obs"]

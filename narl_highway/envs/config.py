@@ -32,6 +32,8 @@ OBSERVATION_TYPES = tuple(OBSERVATIONS)
 _OLD_MODE_NAMES = {"signalized": "signal", "unsignalized": "priority"}
 RENDER_VIEWS = ("network", "intersection")
 WARMUP_CONTROLLERS = (None, "always_go", "fcfs")
+#: None: the agents' actions as given; "fcfs": a Go is kept only where FCFS would grant it
+ACTION_SHIELDS = (None, "fcfs")
 LOCAL_WAITING = ("own", "net")
 #: engine config fields the env sets from its own top-level keys
 ENGINE_KEYS_OWNED = frozenset({"step_length", "junction_mode", "control_zone_length", "measure_start"})
@@ -125,6 +127,8 @@ def validate_config(cfg: dict) -> None:
         raise ConfigError(f"config key 'skip_idle' must be a bool, got {cfg['skip_idle']!r}")
     if cfg["warmup_controller"] not in WARMUP_CONTROLLERS:
         raise ConfigError(f"config key 'warmup_controller' must be one of {WARMUP_CONTROLLERS}, got {cfg['warmup_controller']!r}")
+    if cfg["action_shield"] not in ACTION_SHIELDS:
+        raise ConfigError(f"config key 'action_shield' must be one of {ACTION_SHIELDS}, got {cfg['action_shield']!r}")
     obs = cfg["observation"]
     if obs["type"] not in OBSERVATION_TYPES:
         raise ConfigError(f"config key 'observation.type' must be one of {OBSERVATION_TYPES}, got {obs['type']!r}")

@@ -73,6 +73,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 
 from ..engine.batch import BatchEngine, tile_network
+from ..engine.controllers import shield_actions
 from ..semantics import GO, STOP
 from .base import NarlEnv, Transitions, advance_recording_entries, reset_open_transitions
 from .config import ConfigError, merge_config, validate_config
@@ -175,6 +176,8 @@ class NarlVectorEnv(VectorEnv):
             raise RuntimeError("call reset() before step()")
         a = self._check_actions(actions)
         veh, rows, e = self._row_veh, self._rows, self.engine
+        if self.template._shield is not None:
+            a = shield_actions(e, veh, a, self.template._shield)
         decided = self._decision_rewards(a, rows)
         self._open[veh] = True
         self._open_obs[veh] = rows["obs"]
