@@ -249,3 +249,21 @@ def test_bench_simulation_table():
         bench_simulation("grid-2x2", (1,), duration=40.0, actions="stop")
     with pytest.raises(ValueError, match="batch sizes"):
         bench_simulation("grid-2x2", (0,), duration=40.0)
+
+
+def test_action_shield_in_the_batched_env():
+    """action_shield='fcfs' in the batched vector env too: an all-Go answer is carried out
+    as Stop where FCFS would not grant it, and the transitions record that."""
+    import gymnasium as gym
+
+    stops = {}
+    for shield in (None, "fcfs"):
+        v = gym.make_vec("narl-grid-v0", num_envs=2, vectorization_mode="vector_entry_point",
+                         config={"scenario": "grid-1x1", "duration": 200.0, "warmup": 20.0, "action_shield": shield,
+                                 "demand_scale": 2.0})
+        obs, info = v.reset(seed=0)
+        stops[shield] = 0
+        for _ in range(150):
+            obs, r, te, tr, info = v.step(np.ones(obs.shape[0], np.int64))
+            stops[shield] += int((info["transitions"].action == 0).sum())
+    assert stops[None] == 0 and stops["fcfs"] > 100, stops
