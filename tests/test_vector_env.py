@@ -254,8 +254,6 @@ def test_bench_simulation_table():
 def test_action_shield_in_the_batched_env():
     """action_shield='fcfs' in the batched vector env too: an all-Go answer is carried out
     as Stop where FCFS would not grant it, and the transitions record that."""
-    import gymnasium as gym
-
     stops = {}
     for shield in (None, "fcfs"):
         v = gym.make_vec("narl-grid-v0", num_envs=2, vectorization_mode="vector_entry_point",
