@@ -20,7 +20,9 @@ _INF = np.inf
 def order_by_lane(lane, pos):
     """Indices sorting the vehicles by (lane, position), ties by index: the same order as
     ``np.lexsort((pos, lane))``. A counting sort by lane, then an insertion sort within
-    each lane (a lane holds a few vehicles): linear where a general sort is n log n."""
+    each lane: linear in the vehicles plus, per lane, at most k(k - 1)/2 comparisons for
+    its k vehicles (a lane holds a few; slots are in departure order, so a long queue is
+    the worst case), where a general sort is n log n on every step."""
     n = len(lane)
     out = np.empty(n, np.int64)
     if n == 0:
