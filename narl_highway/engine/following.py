@@ -12,6 +12,7 @@ import numpy as np
 from numba import njit
 
 from .idm import idm_scalar
+from .lanechange import group_by
 
 _INF = np.inf
 
@@ -24,20 +25,10 @@ def order_by_lane(lane, pos):
     its k vehicles (a lane holds a few; slots are in departure order, so a long queue is
     the worst case), where a general sort is n log n on every step."""
     n = len(lane)
-    out = np.empty(n, np.int64)
     if n == 0:
-        return out
-    lo, hi = lane.min(), lane.max()
-    start = np.zeros(hi - lo + 2, np.int64)
-    for i in range(n):
-        start[lane[i] - lo + 1] += 1
-    for b in range(1, len(start)):
-        start[b] += start[b - 1]
-    fill = start[:-1].copy()
-    for i in range(n):  # stable: by index within a lane
-        b = lane[i] - lo
-        out[fill[b]] = i
-        fill[b] += 1
+        return np.empty(0, np.int64)
+    lo = lane.min()
+    start, out, _ = group_by(lane - lo, np.arange(n), pos, lane.max() - lo + 1)  # stable: index order per lane
     for b in range(len(start) - 1):
         for j in range(start[b] + 1, start[b + 1]):
             x = out[j]

@@ -13,6 +13,7 @@ from numba import njit
 
 from ..network.lanegraph import SIG_GREEN_MAJOR, SIG_RED, SIG_YELLOW
 from ..semantics import GO, STOP
+from .idm import idm_scalar
 from .lanechange import group_by
 
 #: junction links recorded per vehicle along its way (within the look-ahead horizon):
@@ -670,9 +671,7 @@ def _leave_time(i, x, lk, end, whole, d_link, exit_to, lane, pos, speed, accel, 
         # SUMO's IDM follow speed from that leave speed (adaptLeaveSpeed): one step of dt, as
         # the SUMO backend sets IDM's stepping to the step length (SUMO's default 0.25 s
         # would integrate it in four sub-steps)
-        s = max(gap, 1e-3)
-        s_star = min_gap[x] + max(0.0, v_lv * tau[x] + v_lv * (v_lv - lead_v) / (2.0 * np.sqrt(a * decel[x])))
-        acc = a * (1.0 - (v_lv / vmax) ** delta[x] - (s_star / s) ** 2)
+        acc = idm_scalar(v_lv, vmax, gap, v_lv - lead_v, a, decel[x], tau[x], delta[x], min_gap[x])
         v_lv = min(v_lv, max(v_lv + max(acc, -decel[x] * 10.0) * dt, 0.0))
     return t_arr + (max(end + min(d_link[i], 0.0), 0.0) + length[x]) / max(0.5 * (v_arr + v_lv), 0.1), t_arr, v_lv
 
